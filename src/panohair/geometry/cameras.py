@@ -213,7 +213,7 @@ def sample_overlapping_views(
     poses: PoseRange = PoseRange(),
     max_yaw_offset: float = math.radians(45.0),
     max_pitch_offset: float = math.radians(10.0),
-    resolution: int = 48,
+    resolution: int = 64,
 ) -> Tensor:
     """k camera vectors (k, 25): the first from ``poses``, the others each overlapping it by more
     than ``min_overlap`` (see :func:`view_overlap`).

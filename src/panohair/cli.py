@@ -1,0 +1,113 @@
+"""The ``panohair`` command line: one program, one subcommand per job.
+
+Each command is a dataclass config (``panohair.config``) parsed by tyro and a runner function
+named by a dotted path, imported only when that command runs so that ``--help`` stays fast.
+Bad input anywhere (an :class:`~panohair.errors.InputError`, or a parse error) ends in one line on
+stderr, ``panohair <command>: error: <reason>``, and exit status 2.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import io
+import re
+import sys
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from panohair import __version__, config
+from panohair.errors import InputError
+
+
+@dataclass(frozen=True)
+class Command:
+    config: type
+    runner: str  # "module:function", imported lazily
+    summary: str
+
+
+COMMANDS: dict[str, Command] = {
+    "preview-analytic": Command(
+        config.AnalyticPreviewConfig,
+        "panohair.render.analytic_preview:run",
+        "render an analytic head through the rendering core, with Gabor orientation maps",
+    ),
+}
+
+
+def _usage() -> str:
+    width = max(len(k) for k in COMMANDS)
+    lines = [
+        f"panohair {__version__}: hair-strand synthesis on volumetric heads (PanoHair)",
+        "",
+        "usage: panohair <command> [options]     (panohair <command> --help for its options)",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {cmd.summary}" for name, cmd in COMMANDS.items()]
+    lines += ["", "options:", "  --help       show this message", "  --version    print the version"]
+    return "\n".join(lines)
+
+
+def _one_line(tyro_output: str) -> str:
+    """The first informative line of tyro's boxed error message."""
+    lines = []
+    for raw in tyro_output.splitlines():
+        line = re.sub(r"^[\s│╭╰─┃]+|[\s│╮╯─┃]+$", "", raw)
+        if line and not set(line) <= set("-─━"):
+            lines.append(line)
+    # tyro prints a title ("Value error", "Unrecognized options", …) then the message.
+    return lines[1] if len(lines) > 1 else (lines[0] if lines else "invalid arguments")
+
+
+def _parse(cmd: Command, name: str, args: Sequence[str]):
+    import tyro
+
+    if any(a in ("-h", "--help") for a in args):
+        return tyro.cli(cmd.config, args=list(args), prog=f"panohair {name}")
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(buf), contextlib.redirect_stdout(buf):
+            return tyro.cli(cmd.config, args=list(args), prog=f"panohair {name}")
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            sys.stdout.write(buf.getvalue())
+            raise
+        raise InputError(f"{_one_line(buf.getvalue())} (see panohair {name} --help)") from None
+
+
+def _runner(path: str) -> Callable:
+    module, func = path.split(":")
+    return getattr(importlib.import_module(module), func)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit status."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(_usage())
+        return 0 if args else 2
+    if args[0] == "--version":
+        print(f"panohair {__version__}")
+        return 0
+    name = args[0]
+    prog = f"panohair {name}"
+    try:
+        if name not in COMMANDS:
+            raise InputError(f"unknown command {name!r}; commands: {', '.join(COMMANDS)}")
+        prog = f"panohair {name}"
+        cmd = COMMANDS[name]
+        cfg = _parse(cmd, name, args[1:])
+        _runner(cmd.runner)(cfg)
+    except InputError as exc:
+        print(f"{prog if name in COMMANDS else 'panohair'}: error: {exc}", file=sys.stderr)
+        return InputError.exit_code
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

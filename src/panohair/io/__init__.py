@@ -1,0 +1,1 @@
+"""Reading and writing: checkpoints, meshes, strand formats, images. Every writer is atomic."""

@@ -1,0 +1,1 @@
+"""The PanoHair student Ψ over the teacher's tri-grid features."""

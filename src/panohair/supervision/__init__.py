@@ -1,0 +1,1 @@
+"""Teacher-side 2D supervision: Gabor orientation maps with confidence (and hair masks)."""

@@ -1,0 +1,72 @@
+"""The command-line contract: --help, --version, one-line errors with exit status 2."""
+
+import subprocess
+import sys
+
+import pytest
+
+from panohair import __version__
+from panohair.cli import COMMANDS, _one_line, main
+
+
+def run(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "panohair.cli", *args], capture_output=True, text=True,
+        env={"PANOHAIR_PROGRESS": "0", "PATH": "/usr/bin:/bin"},
+    )
+
+
+def test_version_and_help():
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.strip() == f"panohair {__version__}"
+    r = run("--help")
+    assert r.returncode == 0
+    for name in COMMANDS:
+        assert name in r.stdout
+
+
+def test_every_command_has_help():
+    for name in COMMANDS:
+        r = run(name, "--help")
+        assert r.returncode == 0, (name, r.stderr)
+        assert "usage: panohair " + name in r.stdout
+
+
+def test_no_arguments_prints_usage_and_fails():
+    r = run()
+    assert r.returncode == 2 and "commands:" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (("bogus",), "unknown command 'bogus'"),
+        (("preview-analytic", "--views", "abc"), "--views"),
+        (("preview-analytic", "--no-such-option", "1"), "--no-such-option"),
+    ],
+)
+def test_bad_input_gives_one_line_and_status_2(args, fragment):
+    r = run(*args)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("panohair") and ": error: " in lines[0]
+    assert fragment in lines[0]
+
+
+def test_input_error_from_a_runner_is_one_line(monkeypatch, capsys):
+    from panohair import cli
+    from panohair.errors import InputError
+
+    def boom(cfg):
+        raise InputError("resolution 7 is out of range\n[32, 1024]")
+
+    monkeypatch.setattr(cli, "_runner", lambda path: boom)
+    assert main(["preview-analytic"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["panohair preview-analytic: error: resolution 7 is out of range [32, 1024]"]
+
+
+def test_one_line_condenses_tyro_boxes():
+    box = "╭─ Value error ─╮\n│ Error parsing --seed: bad │\n│ ───── │\n│ more │\n╰───╯"
+    assert _one_line(box) == "Error parsing --seed: bad"
