@@ -17,8 +17,12 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet -e ".[test]"
 	touch $(STAMP)
 
+# `panohair generate` does not exist yet: until it does, the demo runs the most complete path
+# that does exist, the analytic preview through the rendering core and the Gabor filter.
 demo: $(STAMP)
-	$(VENV)/bin/panohair demo --out out/demo
+	@echo "make demo: 'panohair generate' is not built yet; running 'panohair preview-analytic' instead"
+	$(VENV)/bin/panohair preview-analytic --out out/demo
+	@echo "outputs in out/demo: contact_sheet.png (one row per view), view*_*.png, report.json"
 
 test: $(STAMP)
 	$(PY) -m pytest -q
