@@ -1,24 +1,11 @@
 import pytest
 import torch
+from _sphere import RADIUS, ray_sphere, sphere_sdf
 
 from panohair.geometry.cameras import camera_vector, frontal_camera, yaw_pitch_pose
 from panohair.render.rays import camera_rays
 from panohair.render.surface import find_surface, first_sign_change
 from panohair.render.volume import stratified_depths
-
-RADIUS = 0.3
-
-
-def sphere_sdf(p, r=RADIUS):
-    return p.norm(dim=-1) - r
-
-
-def ray_sphere(o, d, r=RADIUS):
-    o, d = o.double(), d.double()
-    b = (o * d).sum(-1)
-    disc = b * b - ((o * o).sum(-1) - r * r)
-    root = disc.clamp_min(0).sqrt()
-    return -b - root, disc > 0, root / r
 
 
 def _rays():

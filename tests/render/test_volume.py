@@ -2,6 +2,7 @@ import math
 
 import pytest
 import torch
+from _sphere import RADIUS, ray_sphere, sphere_sdf
 
 from panohair.geometry.cameras import camera_vector, frontal_camera, yaw_pitch_pose
 from panohair.render.rays import camera_rays
@@ -16,22 +17,7 @@ from panohair.render.volume import (
     stratified_depths,
 )
 
-RADIUS = 0.3
 NEAR, FAR = 2.25, 3.3
-
-
-def sphere_sdf(p, r=RADIUS):
-    return p.norm(dim=-1) - r
-
-
-def ray_sphere(o, d, r=RADIUS):
-    """Analytic entry depth (…) and hit mask (…), plus the cosine of incidence, in float64."""
-    o, d = o.double(), d.double()
-    b = (o * d).sum(-1)
-    disc = b * b - ((o * o).sum(-1) - r * r)
-    hit = disc > 0
-    root = disc.clamp_min(0).sqrt()
-    return -b - root, hit, root / r
 
 
 # --------------------------------------------------------------------------------------------
