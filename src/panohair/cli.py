@@ -33,6 +33,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.render.analytic_preview:run",
         "render an analytic head through the rendering core, with Gabor orientation maps",
     ),
+    "teacher render": Command(
+        config.TeacherRenderConfig,
+        "panohair.teachers.synthetic.export:run",
+        "render a synthetic-teacher head (images, masks, orientation maps) and export its truth",
+    ),
 }
 
 
@@ -91,14 +96,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args[0] == "--version":
         print(f"panohair {__version__}")
         return 0
-    name = args[0]
+    # Commands are one word ("train") or a group and a word ("teacher render").
+    words = 2 if " ".join(args[:2]) in COMMANDS else 1
+    name = " ".join(args[:words])
     prog = f"panohair {name}"
     try:
         if name not in COMMANDS:
             raise InputError(f"unknown command {name!r}; commands: {', '.join(COMMANDS)}")
-        prog = f"panohair {name}"
         cmd = COMMANDS[name]
-        cfg = _parse(cmd, name, args[1:])
+        cfg = _parse(cmd, name, args[words:])
         _runner(cmd.runner)(cfg)
     except InputError as exc:
         print(f"{prog if name in COMMANDS else 'panohair'}: error: {exc}", file=sys.stderr)

@@ -26,3 +26,24 @@ class AnalyticPreviewConfig:
     """Seed of the view sampler."""
     device: str = "cpu"
     """Torch device, e.g. cpu or cuda."""
+
+
+@dataclass
+class TeacherRenderConfig:
+    """Render a synthetic-teacher head: images, masks, true and Gabor orientation maps as PNGs,
+    and its exact truth (head mesh, hair volume, orientation on the hair surface) in DIR/truth/."""
+
+    seed: int = 0
+    """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    views: int = 4
+    """Number of views, yaw spread evenly over 360° starting frontal."""
+    out: Path = Path("out/teacher")
+    """Output folder."""
+    resolution: int = 512
+    """Image size in pixels (square), 64 to 1024."""
+    pitch: float = -0.15
+    """Pitch offset of every view, radians (negative: camera above the head)."""
+    truth_resolution: int = 256
+    """Grid size of the exact truth meshes (64 to 512)."""
+    device: str = "cpu"
+    """Torch device, e.g. cpu or cuda."""

@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from panohair.config import AnalyticPreviewConfig
+from panohair.devices import resolve_device
 from panohair.errors import require
 from panohair.geometry.cameras import sample_overlapping_views, view_overlap
 from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, project_orientations
@@ -105,11 +106,7 @@ def run(cfg: AnalyticPreviewConfig) -> dict:
     """Render ``cfg.views`` overlapping views, run Gabor, write PNGs and ``report.json``."""
     require(32 <= cfg.resolution <= 1024, f"resolution {cfg.resolution} is out of range [32, 1024]")
     require(1 <= cfg.views <= 16, f"views {cfg.views} is out of range [1, 16]")
-    try:
-        device = torch.device(cfg.device)
-        torch.empty(0, device=device)
-    except (RuntimeError, ValueError) as exc:
-        require(False, f"device {cfg.device!r} is not available ({str(exc).splitlines()[0]})")
+    device = resolve_device(cfg.device)
     out = ensure_dir(cfg.out)
     t0 = time.perf_counter()
     cams = sample_overlapping_views(cfg.views, torch.Generator().manual_seed(cfg.seed))

@@ -1,0 +1,1 @@
+"""From an SDF to meshes: grid evaluation, marching cubes, per-vertex attributes."""

@@ -1,0 +1,275 @@
+"""The synthetic teacher behind the Teacher protocol: renders, masks, densities and tri-grids.
+
+Rendering (I⁺). The exact SDF is volume rendered through paper Eq. 1 (on −s, see render/sdf2dens)
+with β = 5e-4 and Eq. 3. Samples go where the density is: a cached SDF grid (trilinear, 128³ over
+[-0.56, 0.56]³) brackets the first surface crossing of every ray, four sphere-tracing steps on the
+exact SDF place it, and twelve samples spaced β apart in SDF units (β/|cos| along the ray) carry the compositing. Colour is the
+exact albedo at the crossing, lit by two fixed world lights (so colour is a function of position
+that a student can learn), and is held constant across the band of a few β where the weights live.
+Masks are the composited hair label; the true 2D orientation is the exact 3D orientation at the
+crossing, projected with Plücker coordinates. Everything but the grid bracketing is differentiable
+with respect to z.
+
+Tri-grid features (N, 3, 32, 3, 256, 256). PanoHead's tri-grid stores, on three axis-aligned planes,
+features whose plane-averaged trilinear sample a small MLP decodes into density and colour. Ours is
+built the same way from exact geometry: for every texel line of plane p (in-plane coordinates u, v,
+depth axis w) we find where that axis-aligned line first meets the head from the −w side and from
+the +w side. A hit at depth w_h with outward normal n carries four channels:
+
+    d = n_w · (w − w_h)     the signed distance to the tangent plane at the hit, which is affine in
+                            w and therefore stored *exactly* by the three depth texels (w = −⅓, 0, ⅓);
+                            near the surface it equals the SDF to second order;
+    m                       the hair label at the hit;
+    (o_u, o_v)              the in-plane components of the 3D hair orientation (root → tip) there.
+
+Two hits × four channels × three planes fill channels 0–23, each plane its own block (the planes
+are averaged, so blocks must not overlap; the decoder sees every block scaled by ⅓). Channels
+24–26 hold the position (x on plane 2, y on plane 1, z on plane 0: affine in depth, exact), 27–29
+the appearance (melanin, red, skin tone; constant), 30–31 are zero. A line that misses the head
+stores d = +0.1 (outside everywhere) and zeros, one that starts inside (the neck, which leaves the
+box) d = −0.1. So the student's MLP must do real work — choose, among six
+candidate tangent-plane distances, the hit that governs the point, and blend labels and
+orientations accordingly — as it must decode PanoHead's features, while everything it needs is
+local in the features, as in PanoHead. Limits: points whose nearest surface is hidden from all six
+axis directions (the inner side of a curtain of long hair) are encoded only approximately, and the
+depth encoding is exact only for |w| ≤ ⅓ (the heads are built to fit; the neck goes lower).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from panohair.geometry.projection import project_orientations
+from panohair.render.rays import camera_rays
+from panohair.render.sdf2dens import sdf_to_density
+from panohair.render.surface import first_sign_change
+from panohair.render.volume import march
+from panohair.student.trigrid import PLANE_AXES
+from panohair.supervision.gabor import orientation_map
+from panohair.teachers.base import TeacherRender
+from panohair.teachers.synthetic.fields import SyntheticHeads
+
+LIGHTS = ((0.25, 0.5, 0.83), (-0.3, 0.45, -0.84))
+AMBIENT = 0.45
+BACKGROUND = 0.82
+MISS_DISTANCE = 0.1
+
+
+@dataclass(frozen=True)
+class SyntheticTeacherConfig:
+    beta: float = 5e-4
+    """Laplace scale of Eq. 1 for I⁺ and for the density targets."""
+    grid_resolution: int = 128
+    """Cached SDF grid used to bracket ray crossings and axis-line hits."""
+    grid_bound: float = 0.56
+    encode_resolution: int = 128
+    """Texel lines traced per plane side; features are upsampled bilinearly to 256²."""
+    trigrid_resolution: int = 256
+    near: float = 2.25
+    far: float = 3.3
+    coarse_samples: int = 128
+    chunk: int = 65536
+    cache_size: int = 8
+
+
+def _light_dirs(device, dtype) -> Tensor:
+    return F.normalize(torch.tensor(LIGHTS, device=device, dtype=dtype), dim=-1)
+
+
+class SyntheticTeacher:
+    """The embedded default teacher (procedural heads with exact ground truth)."""
+
+    name = "synthetic"
+    z_dim = 512
+
+    def __init__(self, config: SyntheticTeacherConfig = SyntheticTeacherConfig(), device="cpu"):
+        self.config = config
+        self.device = torch.device(device)
+        self._grids: OrderedDict[bytes, Tensor] = OrderedDict()
+
+    # ------------------------------------------------------------------ fields and caches
+    def heads(self, z: Tensor) -> SyntheticHeads:
+        return SyntheticHeads.from_latent(z.to(self.device))
+
+    def sdf_grid(self, z: Tensor) -> Tensor:
+        """Exact SDF on the cached grid: (N, 1, G, G, G) indexed [n, 0, k(z), j(y), i(x)]."""
+        out = []
+        for zi in z.detach().to(self.device, torch.float32):
+            key = zi.cpu().numpy().tobytes()
+            if key not in self._grids:
+                self._grids[key] = self._build_grid(zi[None])
+                if len(self._grids) > self.config.cache_size:
+                    self._grids.popitem(last=False)
+            self._grids.move_to_end(key)
+            out.append(self._grids[key])
+        return torch.cat(out)
+
+    @torch.no_grad()
+    def _build_grid(self, z: Tensor) -> Tensor:
+        g, b = self.config.grid_resolution, self.config.grid_bound
+        heads = self.heads(z)
+        ax = torch.linspace(-b, b, g, device=self.device)
+        zz, yy, xx = torch.meshgrid(ax, ax, ax, indexing="ij")
+        pts = torch.stack([xx, yy, zz], -1).reshape(1, -1, 3)
+        vals = torch.cat([heads.sdf(p) for p in pts.split(self.config.chunk * 4, dim=1)], dim=1)
+        return vals.reshape(1, 1, g, g, g)
+
+    def _grid_lookup(self, grid: Tensor, points: Tensor) -> Tensor:
+        """Trilinear grid SDF (N, M) at points (N, M, 3); clamped to the border outside the grid."""
+        n, m, _ = points.shape
+        coords = (points / self.config.grid_bound).reshape(n, m, 1, 1, 3)
+        return F.grid_sample(grid, coords, mode="bilinear", padding_mode="border", align_corners=True).reshape(n, m)
+
+    def density(self, z: Tensor, points: Tensor, beta: float | None = None) -> Tensor:
+        """Eq. 1 density (N, M) of the exact SDF at points (N, M, 3)."""
+        return sdf_to_density(self.heads(z).sdf(points.to(self.device)), self.config.beta if beta is None else beta)
+
+    # ------------------------------------------------------------------ surface finding
+    def _trace(self, heads: SyntheticHeads, grid: Tensor, origins: Tensor, dirs: Tensor,
+               near: float, far: float) -> tuple[Tensor, Tensor]:
+        """First crossing depth t (N, R) and hit mask (N, R) of unit rays, exact to ~1e-5."""
+        cfg = self.config
+        s_count = cfg.coarse_samples
+        t = torch.linspace(near, far, s_count, device=origins.device, dtype=origins.dtype)
+        t_hit, hit = [], []
+        with torch.no_grad():
+            for o, d in zip(origins.split(cfg.chunk // 4, 1), dirs.split(cfg.chunk // 4, 1)):
+                pts = o[:, :, None] + t[None, None, :, None] * d[:, :, None]
+                sdf = self._grid_lookup(grid, pts.reshape(o.shape[0], -1, 3)).reshape(*o.shape[:2], s_count)
+                th, h = first_sign_change(sdf, t.expand_as(sdf))
+                t_hit.append(th)
+                hit.append(h)
+        t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
+        # Sphere tracing on the exact SDF from just outside the bracketed crossing.
+        step = 2.0 * cfg.grid_bound / (cfg.grid_resolution - 1)
+        t_cur = (t_hit - 2 * step).detach()
+        with torch.no_grad():
+            for _ in range(4):
+                s = heads.sdf(origins + t_cur[..., None] * dirs)
+                t_cur = t_cur + s.clamp(-2 * step, 2 * step)
+        # One differentiable Newton step along the ray, so that t depends on z.
+        p = origins + t_cur[..., None] * dirs
+        s = heads.sdf(p)
+        t_final = t_cur + s
+        ok = hit & (s.detach().abs() < 5e-3)
+        return torch.where(ok, t_final, torch.full_like(t_final, far)), ok
+
+    # ------------------------------------------------------------------ rendering
+    def render(self, z: Tensor, cameras: Tensor, resolution: int = 512, gabor: bool = True) -> TeacherRender:
+        """Render each latent z[i] (N, 512) from camera cameras[i] (N, 25) at ``resolution``²."""
+        z = z.to(self.device)
+        cameras = cameras.to(self.device, torch.float32)
+        if cameras.shape[0] != z.shape[0]:
+            raise ValueError(f"need one camera per latent: {cameras.shape[0]} cameras, {z.shape[0]} latents")
+        heads = self.heads(z)
+        grid = self.sdf_grid(z)
+        origins, dirs = camera_rays(cameras, resolution)
+        cfg = self.config
+        t_hit, hit = self._trace(heads, grid, origins, dirs, cfg.near, cfg.far)
+
+        surf = origins + t_hit[..., None] * dirs
+        _, g = heads.sdf_grad(surf)
+        normal = F.normalize(g, dim=-1)
+        # Eq. 1 + Eq. 3 on twelve samples around the crossing, spaced β in SDF units: along the
+        # ray that is β / |cos(incidence)|, so oblique rays still get through the whole ramp.
+        cos = (normal * dirs).sum(-1).abs().detach().clamp_min(0.08)
+        n, r = t_hit.shape
+        offsets = cfg.beta * torch.linspace(-4.0, 8.0, 12, device=self.device)
+        tw = t_hit[..., None] + offsets / cos[..., None]
+        pts = origins[:, :, None] + tw[..., None] * dirs[:, :, None]
+        sdf_w = heads.sdf(pts.reshape(n, -1, 3)).reshape(n, r, -1)
+        sdf_w = torch.where(hit[..., None], sdf_w, torch.ones_like(sdf_w))
+        opacity = march(sdf_w, tw, None, lambda s: sdf_to_density(s, cfg.beta))["opacity"]
+
+        flow = heads.flow(surf)
+        albedo = heads.albedo(surf)
+        lights = _light_dirs(surf.device, surf.dtype)
+        lambert = (normal @ lights.T).clamp_min(0).sum(-1).clamp_max(1)
+        shade = AMBIENT + (1 - AMBIENT) * lambert
+        colour = (albedo * shade[..., None]).clamp(0, 1)
+        label = heads.hair_label(surf, soft=5e-4) * hit
+
+        a = opacity[..., None]
+        image = a * colour + (1 - a) * BACKGROUND
+        theta, weight = project_orientations(surf, flow["orientation"], cameras)
+        s = resolution
+
+        def img(x: Tensor, c: int) -> Tensor:
+            return x.reshape(n, s, s, c).permute(0, 3, 1, 2)
+
+        hair_mask = img(opacity * label, 1)
+        face_mask = img(opacity * (1 - label), 1)
+        out = TeacherRender(
+            image=img(image, 3),
+            hair_mask=hair_mask,
+            face_mask=face_mask,
+            background=img(1 - opacity, 1),
+            extras={
+                "depth": img(t_hit, 1),
+                "theta_true": theta.reshape(n, s, s),
+                "theta_weight": (weight * hit).reshape(n, s, s),
+                "surface_points": surf,
+                "orientation_true": flow["orientation"],
+                "hit": hit,
+            },
+        )
+        if gabor:
+            out.gabor = orientation_map(out.image.detach())
+        return out
+
+    # ------------------------------------------------------------------ tri-grid
+    @torch.no_grad()
+    def trigrid(self, z: Tensor) -> Tensor:
+        """Tri-grid features (N, 3, 32, 3, R, R) with R = config.trigrid_resolution (see module doc)."""
+        z = z.to(self.device)
+        cfg = self.config
+        heads = self.heads(z)
+        grid = self.sdf_grid(z)
+        n, e = z.shape[0], cfg.encode_resolution
+        centres = (torch.arange(e, device=self.device, dtype=torch.float32) + 0.5) / e - 0.5
+        depth = torch.tensor([-1 / 3, 0.0, 1 / 3], device=self.device)
+        feats = torch.zeros(n, 3, 32, 3, e, e, device=self.device)
+        vv, uu = torch.meshgrid(centres, centres, indexing="ij")  # row = v (H), column = u (W)
+        for p, (au, av, aw) in enumerate(PLANE_AXES):
+            for side, sign in enumerate((1.0, -1.0)):
+                origins = torch.zeros(n, e * e, 3, device=self.device)
+                origins[..., au] = uu.reshape(-1)
+                origins[..., av] = vv.reshape(-1)
+                origins[..., aw] = -sign * 0.75
+                dirs = torch.zeros_like(origins)
+                dirs[..., aw] = sign
+                t, hit = self._trace(heads, grid, origins, dirs, 0.0, 1.5)
+                pts = origins + t[..., None] * dirs
+                flow = heads.flow(pts)
+                _, g = heads.sdf_grad(pts)
+                nrm = F.normalize(g, dim=-1)
+                w_hit = pts[..., aw]
+                d = nrm[..., aw, None] * (depth - w_hit[..., None])  # (N, e², 3) over depth texels
+                # A line that misses is outside everywhere; one that starts inside (the neck
+                # leaving the box) is inside until its first crossing.
+                starts_inside = self._grid_lookup(grid, origins)[..., None] < 0
+                miss = torch.where(starts_inside, -MISS_DISTANCE, MISS_DISTANCE).expand_as(d)
+                d = torch.where(hit[..., None], d, miss)
+                lab = heads.hair_label(pts) * hit
+                o = flow["orientation"] * hit[..., None]
+                base = 8 * p + 4 * side
+                block = torch.stack([d, lab[..., None].expand_as(d), o[..., au, None].expand_as(d),
+                                     o[..., av, None].expand_as(d)], dim=1)  # (N, 4, e², 3)
+                feats[:, p, base: base + 4] = block.reshape(n, 4, e, e, 3).permute(0, 1, 4, 2, 3)
+        # Position: world axis a on the plane whose depth axis is a (exact: affine in depth).
+        for p, (_, _, aw) in enumerate(PLANE_AXES):
+            feats[:, p, 24 + aw] = depth[:, None, None]
+        params = heads.params
+        appearance = torch.stack([params.melanin, params.red, params.skin_tone], -1).to(self.device)
+        feats[:, :, 27:30] = appearance[:, None, :, None, None, None]
+        if cfg.trigrid_resolution != e:
+            flat = feats.reshape(n, 3 * 32 * 3, e, e)
+            flat = F.interpolate(flat, size=(cfg.trigrid_resolution,) * 2, mode="bilinear", align_corners=False)
+            feats = flat.reshape(n, 3, 32, 3, cfg.trigrid_resolution, cfg.trigrid_resolution)
+        return feats
