@@ -2,10 +2,11 @@
 
 Rendering (I⁺). The exact SDF is volume rendered through paper Eq. 1 (on −s, see render/sdf2dens)
 with β = 5e-4 and Eq. 3. Samples go where the density is: a cached SDF grid (trilinear, 128³ over
-[-0.56, 0.56]³) brackets the first surface crossing of every ray, four sphere-tracing steps on the
-exact SDF place it, and twelve samples spaced β apart in SDF units (β/|cos| along the ray) carry the compositing. Colour is the
-exact albedo at the crossing, lit by two fixed world lights (so colour is a function of position
-that a student can learn), and is held constant across the band of a few β where the weights live.
+[-0.56, 0.56]³) brackets the first surface crossing of every ray, secant steps on the exact SDF
+place it, and twelve samples spaced β apart in SDF units (β/|cos| along the ray) carry the
+compositing. Colour is the exact albedo at the crossing, lit by two fixed world lights (so colour
+is a function of position that a student can learn), held constant across the band of a few β
+where the weights live.
 Masks are the composited hair label; the true 2D orientation is the exact 3D orientation at the
 crossing, projected with Plücker coordinates. Everything but the grid bracketing is differentiable
 with respect to z.
@@ -146,17 +147,27 @@ class SyntheticTeacher:
                 t_hit.append(th)
                 hit.append(h)
         t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
-        # Sphere tracing on the exact SDF from just outside the bracketed crossing.
-        step = 2.0 * cfg.grid_bound / (cfg.grid_resolution - 1)
-        t_cur = (t_hit - 2 * step).detach()
+        # Secant iterations on the exact SDF around the grid's estimate, then one differentiable
+        # Newton step with the (detached) slope: dt/dz = -(∂s/∂z)/(∂s/∂t), the implicit derivative.
+        voxel = 2.0 * cfg.grid_bound / (cfg.grid_resolution - 1)
+
+        def sdf_at(tt: Tensor) -> Tensor:
+            return heads.sdf(origins + tt[..., None] * dirs)
+
+        def secant_slope(t0: Tensor, s0: Tensor, t1: Tensor, s1: Tensor) -> Tensor:
+            dt = t1 - t0
+            slope = (s1 - s0) / torch.where(dt.abs() < 1e-9, torch.full_like(dt, 1e-9), dt)
+            return torch.where(slope.abs() < 1e-3, torch.full_like(slope, -1e-3), slope)
+
         with torch.no_grad():
+            t0, t1 = t_hit - 0.25 * voxel, t_hit + 0.25 * voxel
+            s0, s1 = sdf_at(t0), sdf_at(t1)
             for _ in range(4):
-                s = heads.sdf(origins + t_cur[..., None] * dirs)
-                t_cur = t_cur + s.clamp(-2 * step, 2 * step)
-        # One differentiable Newton step along the ray, so that t depends on z.
-        p = origins + t_cur[..., None] * dirs
-        s = heads.sdf(p)
-        t_final = t_cur + s
+                t2 = t1 - (s1 / secant_slope(t0, s0, t1, s1)).clamp(-voxel, voxel)
+                t0, s0, t1, s1 = t1, s1, t2, sdf_at(t2)
+            slope = secant_slope(t0, s0, t1, s1)
+        s = sdf_at(t1)
+        t_final = t1 - (s / slope).clamp(-voxel, voxel)
         ok = hit & (s.detach().abs() < 5e-3)
         return torch.where(ok, t_final, torch.full_like(t_final, far)), ok
 
