@@ -245,3 +245,17 @@ def orbit_poses(views: int, pitch: float = 0.0, yaw0: float = 0.0) -> Tensor:
     """``views`` camera vectors (views, 25) with yaw spread evenly over 360° starting at ``yaw0``."""
     yaw = yaw0 + torch.arange(views, dtype=torch.float32) * (2 * math.pi / views)
     return camera_vector(yaw_pitch_pose(yaw, torch.full_like(yaw, pitch)))
+
+
+def standard_views(seed: int, views: int = 5, pitch_max: float = math.radians(15.0)) -> Tensor:
+    """The standard evaluation cameras of one latent seed: (views, 25).
+
+    Yaw spread evenly over 360° with a per-seed random start, pitch uniform within ±pitch_max,
+    both drawn from ``torch.Generator().manual_seed(seed)`` (DESIGN.md's standard set: seeds
+    1000–1099, 5 views each).
+    """
+    g = torch.Generator().manual_seed(seed)
+    start = torch.rand(1, generator=g) * (2 * math.pi / views)
+    yaw = start + torch.arange(views, dtype=torch.float32) * (2 * math.pi / views)
+    pitch = (2 * torch.rand(views, generator=g) - 1) * pitch_max
+    return camera_vector(yaw_pitch_pose(yaw, pitch))

@@ -147,25 +147,46 @@ class SyntheticTeacher:
                 t_hit.append(th)
                 hit.append(h)
         t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
-        # Secant iterations on the exact SDF around the grid's estimate, then one differentiable
+        # Secant iterations on the exact SDF from the grid's estimate, then one differentiable
         # Newton step with the (detached) slope: dt/dz = -(∂s/∂z)/(∂s/∂t), the implicit derivative.
+        # An entering crossing has ∂s/∂t < 0; the slope is kept below -0.05 so that grazing rays
+        # take bounded steps, and a converged ray (step ≈ 0) keeps its last slope.
         voxel = 2.0 * cfg.grid_bound / (cfg.grid_resolution - 1)
 
         def sdf_at(tt: Tensor) -> Tensor:
             return heads.sdf(origins + tt[..., None] * dirs)
 
-        def secant_slope(t0: Tensor, s0: Tensor, t1: Tensor, s1: Tensor) -> Tensor:
-            dt = t1 - t0
-            slope = (s1 - s0) / torch.where(dt.abs() < 1e-9, torch.full_like(dt, 1e-9), dt)
-            return torch.where(slope.abs() < 1e-3, torch.full_like(slope, -1e-3), slope)
+        def secant(tt: Tensor, ss: Tensor, slope: Tensor, sdf_fn, steps: int):
+            for _ in range(steps):
+                t_new = tt - (ss / slope).clamp(-voxel, voxel)
+                s_new = sdf_fn(t_new)
+                dt = t_new - tt
+                moved = dt.abs() > 1e-7
+                slope = torch.where(moved, (s_new - ss) / torch.where(moved, dt, torch.ones_like(dt)), slope)
+                slope = slope.clamp_max(-0.05)
+                tt, ss = t_new, s_new
+            return tt, ss, slope
 
         with torch.no_grad():
-            t0, t1 = t_hit - 0.25 * voxel, t_hit + 0.25 * voxel
-            s0, s1 = sdf_at(t0), sdf_at(t1)
-            for _ in range(4):
-                t2 = t1 - (s1 / secant_slope(t0, s0, t1, s1)).clamp(-voxel, voxel)
-                t0, s0, t1, s1 = t1, s1, t2, sdf_at(t2)
-            slope = secant_slope(t0, s0, t1, s1)
+            t1 = t_hit
+            t1, s1, slope = secant(t1, sdf_at(t1), torch.full_like(t1, -1.0), sdf_at, 6)
+            # A grid bracket that was a near miss (a ray grazing a thin gap, where the trilinear
+            # grid underestimates the SDF) has no crossing there: sphere-trace on to the next one.
+            stuck = hit & (s1 > 1e-4)
+            if stuck.any():
+                idx = stuck.nonzero(as_tuple=True)
+                o_s, d_s = origins[idx][None], dirs[idx][None]
+
+                def sdf_stuck(tt: Tensor) -> Tensor:
+                    return heads.sdf(o_s + tt[..., None] * d_s)
+
+                tt = t1[idx][None]
+                for _ in range(48):
+                    ss = sdf_stuck(tt)
+                    tt = tt + torch.where(ss > 1e-5, ss.clamp_min(2e-5), torch.zeros_like(ss))
+                tt, ss, sl = secant(tt, sdf_stuck(tt), torch.full_like(tt, -1.0), sdf_stuck, 3)
+                t1, s1, slope = t1.index_put(idx, tt[0]), s1.index_put(idx, ss[0]), slope.index_put(idx, sl[0])
+                hit = hit & ~(stuck & (t1 > far))
         s = sdf_at(t1)
         t_final = t1 - (s / slope).clamp(-voxel, voxel)
         ok = hit & (s.detach().abs() < 5e-3)

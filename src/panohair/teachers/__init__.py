@@ -1,0 +1,1 @@
+"""Teachers: generative head models that supervise the student (``synthetic`` is the default)."""

@@ -1,0 +1,180 @@
+"""True strands of the synthetic teacher: roots on the scalp, strands traced along the exact field.
+
+* :func:`sample_scalp_roots` draws area-uniform points on the scalp (the head surface above the
+  hairline): directions uniform on the sphere are mapped onto the cranium ellipsoid, thinned by
+  the ellipsoid's area element (so the density is uniform per area), projected onto the head
+  surface by Newton steps on head_sdf, and kept where ``scalp_mask`` is 1.
+* :func:`trace_strands` starts each strand inside the hair volume, at a random fraction of the local
+  hair thickness above its root, and integrates the orientation field with the midpoint rule
+  (sign continuity with the previous step; the first step follows the growth sign). After every
+  step one Newton step puts the point back on the level set of hair_sdf it started on, so strands
+  keep their depth and never drift out of the hair. A strand stops when
+
+  - it reaches the end of the hair: a cut (hairline, the curtain's front edge or its ends) starts
+    to bound the hair solid it is on (:meth:`SyntheticHeads.hair_cut_excess` rises 1e-3 above its
+    value at the start);
+  - it enters the head, leaves the box or reaches ``max_length``;
+  - it turns by more than 60° in one step (the crown whorl), or the re-projection diverts a step by
+    more than 25° or halves it (the sharp corner where a deep level set meets a cut).
+
+  Each polyline is then resampled to ``n_points`` points at equal arclength. Everything is
+  vectorised over heads and strands; the only loop is over steps.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from panohair.teachers.synthetic.fields import CRANIUM_CENTRE, SyntheticHeads
+
+
+def _newton_to_surface(fn_grad, p: torch.Tensor, steps: int) -> torch.Tensor:
+    for _ in range(steps):
+        s, g = fn_grad(p)
+        p = p - (s / (g * g).sum(-1).clamp_min(1e-12)).unsqueeze(-1) * g
+    return p
+
+
+def sample_scalp_roots(heads: SyntheticHeads, n_roots: int,
+                       generator: torch.Generator | None = None,
+                       device: torch.device | str | None = None,
+                       dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Area-uniform roots on each head's scalp.
+
+    Args:
+        heads: N synthetic heads.
+        n_roots: R roots per head.
+        generator: torch.Generator for the random draws (default: a fresh one seeded with 0, so
+            the call is deterministic).
+        device, dtype: of the returned roots (default: the parameters' device, float32).
+
+    Returns:
+        roots: (N, R, 3) points with |head_sdf| < 1e-4 and scalp_mask = 1.
+    """
+    if n_roots < 1:
+        raise ValueError("n_roots must be at least 1")
+    if generator is None:
+        generator = torch.Generator().manual_seed(0)
+    heads = heads.detach()
+    device = heads.params.device if device is None else torch.device(device)
+    n = len(heads)
+    axes = torch.stack((heads.params.cranium_ax, heads.params.cranium_ay, heads.params.cranium_az),
+                       -1).to(device=device, dtype=dtype).unsqueeze(1)  # (N, 1, 3)
+    centre = torch.tensor(CRANIUM_CENTRE, device=device, dtype=dtype)
+    out = torch.zeros(n, n_roots, 3, device=device, dtype=dtype)
+    filled = torch.zeros(n, dtype=torch.long, device=device)
+    cand = max(4 * n_roots, 256)
+    for _ in range(64):
+        u = torch.randn(n, cand, 3, generator=generator).to(device=device, dtype=dtype)
+        u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        keep_p = torch.rand(n, cand, generator=generator).to(device=device, dtype=dtype)
+        # area element of the ellipsoid x = D u relative to the sphere: ∝ |D⁻¹ u|
+        area = (u / axes).norm(dim=-1) * axes.amin(-1)  # in (0, 1]
+        p = centre + axes * u
+        p = _newton_to_surface(heads.head_sdf_grad, p, 5)
+        s = heads.head_sdf(p)
+        ok = (keep_p < area) & (heads.scalp_mask(p) > 0.5) & (s.abs() < 1e-4)
+        for i in range(n):  # loop over heads only, to append each head's accepted candidates
+            need = n_roots - int(filled[i])
+            if need <= 0:
+                continue
+            got = p[i, ok[i]][:need]
+            out[i, filled[i]: filled[i] + got.shape[0]] = got
+            filled[i] += got.shape[0]
+        if bool((filled >= n_roots).all()):
+            return out
+    raise RuntimeError("could not find enough scalp roots (is the scalp empty?)")
+
+
+def _resample(poly: torch.Tensor, n_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Equal-arclength resampling: poly (N, R, S, 3) (repeated tail points allowed) →
+    ((N, R, n_points, 3), lengths (N, R))."""
+    seg = (poly[..., 1:, :] - poly[..., :-1, :]).norm(dim=-1)  # (N, R, S-1)
+    cum = torch.cat((torch.zeros_like(seg[..., :1]), torch.cumsum(seg, -1)), -1)  # (N, R, S)
+    length = cum[..., -1]
+    t = torch.linspace(0.0, 1.0, n_points, device=poly.device, dtype=poly.dtype)
+    target = (length.unsqueeze(-1) * t).contiguous()  # (N, R, n_points)
+    i1 = torch.searchsorted(cum.contiguous(), target, right=False).clamp(1, poly.shape[-2] - 1)
+    i0 = i1 - 1
+    c0, c1 = cum.gather(-1, i0), cum.gather(-1, i1)
+    w = ((target - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0.0, 1.0).unsqueeze(-1)
+    idx = lambda i: i.unsqueeze(-1).expand(*i.shape, 3)
+    p0, p1 = poly.gather(-2, idx(i0)), poly.gather(-2, idx(i1))
+    return p0 + w * (p1 - p0), length
+
+
+def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 100,
+                  step: float = 0.003, max_length: float = 1.0,
+                  depth: tuple[float, float] = (0.15, 0.85),
+                  generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Grow the true strands from scalp roots.
+
+    Args:
+        heads: N synthetic heads (parameters are detached: strands are data, not a graph).
+        roots: (N, R, 3) scalp points (e.g. from :func:`sample_scalp_roots`).
+        n_points: points per output strand.
+        step: integration step (world units).
+        max_length: longest strand.
+        depth: range of the start height above the root as a fraction of the local hair thickness.
+        generator: for the start heights (default: seeded with 0, deterministic).
+
+    Returns:
+        points: (N, R, n_points, 3) at equal arclength; point 0 is the start inside the hair volume,
+            frac·thickness above the root along the head normal (prepend ``roots`` to connect the
+            strand to the scalp).
+        lengths: (N, R) strand arclengths.
+    """
+    if roots.ndim != 3 or roots.shape[-1] != 3:
+        raise ValueError(f"roots must have shape (N, R, 3), got {tuple(roots.shape)}")
+    if generator is None:
+        generator = torch.Generator().manual_seed(0)
+    heads = heads.detach()
+    with torch.no_grad():
+        n, r, _ = roots.shape
+        _, g_head = heads.head_sdf_grad(roots)
+        nrm = g_head / g_head.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        thick = (-heads.hair_sdf(roots)).clamp_min(0.0)
+        frac = depth[0] + (depth[1] - depth[0]) * torch.rand(n, r, generator=generator).to(roots)
+        p = roots + (frac * thick).unsqueeze(-1) * nrm
+        s0 = heads.hair_sdf(p)  # the level each strand keeps
+        n_steps = int(math.ceil(max_length / step))
+        F = heads.flow(p)
+        d_prev = F["orientation"]
+        # stop once the cuts bound the strand's level set: the excess over the wall grows by 1e-3
+        # beyond its value at the start (roots near the hairline may start inside the rounding)
+        k_stop = heads.hair_cut_excess(p) + 1e-3
+        active = (s0 < 0) & (heads.head_sdf(p) > 0)
+        last_disp = d_prev * step
+        pts = [p]
+        for _ in range(n_steps):
+            if not bool(active.any()):
+                break
+            o1 = F["orientation"]
+            o1 = o1 * torch.sign((o1 * d_prev).sum(-1, keepdim=True) + 1e-12)
+            turn_ok = (o1 * d_prev).sum(-1) > 0.5
+            pm = p + 0.5 * step * o1
+            o2 = heads.orientation(pm)
+            o2 = o2 * torch.sign((o2 * o1).sum(-1, keepdim=True) + 1e-12)
+            q = p + step * o2
+            s, g = heads.hair_sdf_grad(q)
+            q = q - ((s - s0) / (g * g).sum(-1).clamp_min(1e-12)).unsqueeze(-1) * g
+            Fq = heads.flow(q)
+            head_q = heads.head_sdf(q)
+            excess_q = heads.hair_cut_excess(q)
+            disp = q - p  # the step actually taken (after the projection)
+            dn = disp.norm(dim=-1)
+            straight = (disp * last_disp).sum(-1) > 0.5 * dn * last_disp.norm(dim=-1)
+            # the projection must not divert the step (it does where the level set has a corner)
+            straight = straight & ((disp * o2).sum(-1) > 0.9 * dn) & (dn > 0.5 * step)
+            ok = (active & turn_ok & straight & (head_q > 0) & (Fq["hair_sdf"] < 0)
+                  & ((Fq["hair_sdf"] - s0).abs() < 2e-3) & (excess_q < k_stop) & (q[..., 1] > -0.5))
+            p = torch.where(ok.unsqueeze(-1), q, p)
+            d_prev = torch.where(ok.unsqueeze(-1), o2, d_prev)
+            last_disp = torch.where(ok.unsqueeze(-1), disp, last_disp)
+            F = {"orientation": torch.where(ok.unsqueeze(-1), Fq["orientation"], F["orientation"])}
+            active = ok
+            pts.append(p)
+        poly = torch.stack(pts, -2)  # (N, R, S, 3)
+        return _resample(poly, n_points)
