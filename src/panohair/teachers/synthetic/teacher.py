@@ -147,6 +147,24 @@ class SyntheticTeacher:
                 t_hit.append(th)
                 hit.append(h)
         t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
+        # The exact refinement runs on bracketed rays only (per head: counts differ).
+        t_out = torch.full_like(t_hit, far)
+        ok_out = torch.zeros_like(hit)
+        for i in range(t_hit.shape[0]):
+            idx = hit[i].nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                continue
+            t_i, ok_i = self._refine(heads.select(slice(i, i + 1)), origins[i:i + 1, idx],
+                                     dirs[i:i + 1, idx], t_hit[i:i + 1, idx], far)
+            rows = (torch.full_like(idx, i), idx)
+            t_out, ok_out = t_out.index_put(rows, t_i[0]), ok_out.index_put(rows, ok_i[0])
+        return t_out, ok_out
+
+    def _refine(self, heads: SyntheticHeads, origins: Tensor, dirs: Tensor, t_hit: Tensor,
+                far: float) -> tuple[Tensor, Tensor]:
+        """Exact crossing depth (N, R) and success mask of rays bracketed near ``t_hit`` (N, R)."""
+        cfg = self.config
+        hit = torch.ones_like(t_hit, dtype=torch.bool)
         # Secant iterations on the exact SDF from the grid's estimate, then one differentiable
         # Newton step with the (detached) slope: dt/dz = -(∂s/∂z)/(∂s/∂t), the implicit derivative.
         # An entering crossing has ∂s/∂t < 0; the slope is kept below -0.05 so that grazing rays
@@ -193,6 +211,32 @@ class SyntheticTeacher:
         return torch.where(ok, t_final, torch.full_like(t_final, far)), ok
 
     # ------------------------------------------------------------------ rendering
+    def _shade(self, heads: SyntheticHeads, origins: Tensor, dirs: Tensor, t_hit: Tensor) -> dict[str, Tensor]:
+        """Opacity (N, R), lit colour (N, R, 3), hair label (N, R), orientation (N, R, 3) of rays
+        (N, R, 3) that cross the surface at depth t_hit (N, R)."""
+        cfg = self.config
+        surf = origins + t_hit[..., None] * dirs
+        _, g = heads.sdf_grad(surf)
+        normal = F.normalize(g, dim=-1)
+        # Eq. 1 + Eq. 3 on twelve samples around the crossing, spaced β in SDF units: along the
+        # ray that is β / |cos(incidence)|, so oblique rays still get through the whole ramp.
+        cos = (normal * dirs).sum(-1).abs().detach().clamp_min(0.08)
+        n, r = t_hit.shape
+        offsets = cfg.beta * torch.linspace(-4.0, 8.0, 12, device=surf.device)
+        tw = t_hit[..., None] + offsets / cos[..., None]
+        pts = origins[:, :, None] + tw[..., None] * dirs[:, :, None]
+        sdf_w = heads.sdf(pts.reshape(n, -1, 3)).reshape(n, r, -1)
+        opacity = march(sdf_w, tw, None, lambda s: sdf_to_density(s, cfg.beta))["opacity"]
+        lights = _light_dirs(surf.device, surf.dtype)
+        lambert = (normal @ lights.T).clamp_min(0).sum(-1).clamp_max(1)
+        shade = AMBIENT + (1 - AMBIENT) * lambert
+        return {
+            "opacity": opacity,
+            "colour": (heads.albedo(surf) * shade[..., None]).clamp(0, 1),
+            "label": heads.hair_label(surf, soft=5e-4),
+            "orientation": heads.orientation(surf),
+        }
+
     def render(self, z: Tensor, cameras: Tensor, resolution: int = 512, gabor: bool = True) -> TeacherRender:
         """Render each latent z[i] (N, 512) from camera cameras[i] (N, 25) at ``resolution``²."""
         z = z.to(self.device)
@@ -206,30 +250,23 @@ class SyntheticTeacher:
         t_hit, hit = self._trace(heads, grid, origins, dirs, cfg.near, cfg.far)
 
         surf = origins + t_hit[..., None] * dirs
-        _, g = heads.sdf_grad(surf)
-        normal = F.normalize(g, dim=-1)
-        # Eq. 1 + Eq. 3 on twelve samples around the crossing, spaced β in SDF units: along the
-        # ray that is β / |cos(incidence)|, so oblique rays still get through the whole ramp.
-        cos = (normal * dirs).sum(-1).abs().detach().clamp_min(0.08)
         n, r = t_hit.shape
-        offsets = cfg.beta * torch.linspace(-4.0, 8.0, 12, device=self.device)
-        tw = t_hit[..., None] + offsets / cos[..., None]
-        pts = origins[:, :, None] + tw[..., None] * dirs[:, :, None]
-        sdf_w = heads.sdf(pts.reshape(n, -1, 3)).reshape(n, r, -1)
-        sdf_w = torch.where(hit[..., None], sdf_w, torch.ones_like(sdf_w))
-        opacity = march(sdf_w, tw, None, lambda s: sdf_to_density(s, cfg.beta))["opacity"]
-
-        flow = heads.flow(surf)
-        albedo = heads.albedo(surf)
-        lights = _light_dirs(surf.device, surf.dtype)
-        lambert = (normal @ lights.T).clamp_min(0).sum(-1).clamp_max(1)
-        shade = AMBIENT + (1 - AMBIENT) * lambert
-        colour = (albedo * shade[..., None]).clamp(0, 1)
-        label = heads.hair_label(surf, soft=5e-4) * hit
+        # Shading runs on the rays that hit (per head, since counts differ), then is scattered back.
+        shapes = {"opacity": (), "colour": (3,), "label": (), "orientation": (3,)}
+        shaded = {k: surf.new_zeros(n, r, *shape) for k, shape in shapes.items()}
+        for i in range(n):
+            idx = hit[i].nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                continue
+            sh = self._shade(heads.select(slice(i, i + 1)), origins[i:i + 1, idx], dirs[i:i + 1, idx],
+                             t_hit[i:i + 1, idx])
+            rows = (torch.full_like(idx, i), idx)
+            shaded = {k: v.index_put(rows, sh[k][0]) for k, v in shaded.items()}
+        opacity, colour, label, orientation = (shaded[k] for k in shapes)
 
         a = opacity[..., None]
         image = a * colour + (1 - a) * BACKGROUND
-        theta, weight = project_orientations(surf, flow["orientation"], cameras)
+        theta, weight = project_orientations(surf, orientation, cameras)
         s = resolution
 
         def img(x: Tensor, c: int) -> Tensor:
@@ -247,7 +284,7 @@ class SyntheticTeacher:
                 "theta_true": theta.reshape(n, s, s),
                 "theta_weight": (weight * hit).reshape(n, s, s),
                 "surface_points": surf,
-                "orientation_true": flow["orientation"],
+                "orientation_true": orientation,
                 "hit": hit,
             },
         )
