@@ -47,6 +47,7 @@ __all__ = [
     "resample_orientation",
     "angle_to_rgb",
     "orientation_legend",
+    "with_legend",
 ]
 
 _Z_EPS = 1e-12
@@ -451,3 +452,14 @@ def orientation_legend(
     rgb = angle_to_rgb(theta)
     ring = ((r >= inner) & (r < 1.0)).unsqueeze(-1)
     return torch.where(ring, rgb, torch.full_like(rgb, background))
+
+
+def with_legend(rgb: Tensor, fraction: float = 0.2) -> Tensor:
+    """An orientation image (H, W, 3) with :func:`orientation_legend` inset in its top-right corner
+    (on a black ring background, as the hair-masked maps)."""
+    h, w, _ = rgb.shape
+    size = max(16, int(min(h, w) * fraction))
+    legend = orientation_legend(size, background=0.0, dtype=rgb.dtype, device=rgb.device)
+    out = rgb.clone()
+    out[2: 2 + size, w - size - 2: w - 2] = legend
+    return out

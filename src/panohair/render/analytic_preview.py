@@ -22,7 +22,7 @@ from panohair.config import AnalyticPreviewConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
 from panohair.geometry.cameras import sample_overlapping_views, view_overlap
-from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, project_orientations
+from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, with_legend, project_orientations
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import track
@@ -128,8 +128,8 @@ def run(cfg: AnalyticPreviewConfig) -> dict:
         depth = v["depth"]
         hit = v["hit"]
         dnorm = torch.where(hit, (depth - depth[hit].min()) / (depth[hit].max() - depth[hit].min() + 1e-9), torch.ones_like(depth))
-        true_rgb = angle_to_rgb(v["theta"]) * v["hair"][..., None]
-        gabor_rgb = angle_to_rgb(gabor.theta[0], conf) * v["hair"][..., None]
+        true_rgb = with_legend(angle_to_rgb(v["theta"]) * v["hair"][..., None])
+        gabor_rgb = with_legend(angle_to_rgb(gabor.theta[0], conf) * v["hair"][..., None])
         images = {
             "image": v["image"], "depth": 1 - dnorm, "hair_mask": v["hair"].float(),
             "orientation_true": true_rgb, "orientation_gabor": gabor_rgb, "gabor_confidence": conf,

@@ -12,7 +12,7 @@ from panohair.config import TeacherRenderConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
 from panohair.geometry.cameras import orbit_poses
-from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend
+from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, with_legend
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import track
@@ -52,8 +52,8 @@ def run(cfg: TeacherRenderConfig) -> dict:
             "image": r.image[0],
             "hair_mask": r.hair_mask[0, 0],
             "face_mask": r.face_mask[0, 0],
-            "orientation_true": angle_to_rgb(r.extras["theta_true"][0]) * hair[..., None],
-            "orientation_gabor": angle_to_rgb(r.gabor.theta[0], conf) * hair[..., None],
+            "orientation_true": with_legend(angle_to_rgb(r.extras["theta_true"][0]) * hair[..., None]),
+            "orientation_gabor": with_legend(angle_to_rgb(r.gabor.theta[0], conf) * hair[..., None]),
             "gabor_confidence": conf,
         }
         for name, im in maps.items():

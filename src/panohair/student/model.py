@@ -1,0 +1,260 @@
+"""The student Ψ: SDF, colour, hair label and 3D hair orientation over tri-grid features.
+
+Architecture (PanoHead's OSGDecoder shape, reference/panohead.md §7, widened and with four heads):
+
+    f = sample_trigrid(T, x)                         (N, M, C)   mean of the three planes
+    h = MLP(f)   [Linear → Softplus] × ``layers``    (N, M, H)
+    s = |x − c0| − r0 + head_sdf(h)                  (N, M)      signed distance, negative inside
+    c = sigmoid(head_rgb(h))                         (N, M, 3)   colour in [0, 1]
+    ℓ = head_hair(h)                                 (N, M)      hair logit (p = sigmoid(ℓ))
+    o = normalise(head_orient(h))                    (N, M, 3)   unit 3D hair orientation
+
+Geometric initialisation. The SDF is a sphere (centre c0, radius r0) plus a learned residual whose
+last (and only) layer starts at zero weight and bias, so at initialisation s(x) is *exactly*
+|x − c0| − r0 for any tri-grid. The sphere term is not in the network, so it stays in force where
+the features vanish (beyond the [-0.5, 0.5]³ feature box the tri-grid reads zeros, the MLP outputs
+a constant and the residual is constant): extraction on [-0.75, 0.75]³ sees a sphere-like SDF
+there instead of spurious surfaces, and |∇s| = 1 away from the box.
+
+Orientation semantics are sign-free: o and −o are the same line (DESIGN.md). The raw 3-vector is
+normalised (with a tiny floor so that a zero vector gives a finite result); every loss that uses o
+is invariant to its sign.
+
+Density (paper Eq. 1, applied to −s; see :mod:`panohair.render.sdf2dens`) uses a learnable β in
+``self.sdf2dens``. Checkpoints store ``config_dict()`` (plain JSON types) next to the state dict.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Callable, Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from panohair.render.sdf2dens import SDF2Dens
+from panohair.student.trigrid import sample_trigrid
+
+__all__ = ["StudentConfig", "StudentOutput", "Student"]
+
+
+@dataclass
+class StudentConfig:
+    """Hyper-parameters of :class:`Student` (all plain types, JSON-serialisable).
+
+    feature_dim: tri-grid channels C (PanoHead: 32). hidden: MLP width. layers: number of hidden
+    layers (each Linear + Softplus; ≥ 1). sphere_centre, sphere_radius: the initial sphere of the
+    SDF (world units; a head-sized sphere slightly above and behind the origin). beta_init,
+    beta_min: the SDF → density β (:class:`panohair.render.sdf2dens.SDF2Dens`). box_warp: the
+    tri-grid's world extent (PanoHead: 1, features in [-0.5, 0.5]³).
+    """
+
+    feature_dim: int = 32
+    hidden: int = 128
+    layers: int = 2
+    sphere_centre: tuple[float, float, float] = (0.0, 0.05, -0.02)
+    sphere_radius: float = 0.24
+    beta_init: float = 0.01
+    beta_min: float = 1e-4
+    box_warp: float = 1.0
+
+    def __post_init__(self) -> None:
+        self.sphere_centre = tuple(float(v) for v in self.sphere_centre)
+        if len(self.sphere_centre) != 3:
+            raise ValueError(f"sphere_centre needs 3 values, got {self.sphere_centre}")
+        if self.feature_dim < 1 or self.hidden < 1 or self.layers < 1:
+            raise ValueError(
+                f"feature_dim, hidden and layers must be positive, got "
+                f"{self.feature_dim}, {self.hidden}, {self.layers}"
+            )
+        if not self.sphere_radius > 0:
+            raise ValueError(f"sphere_radius must be positive, got {self.sphere_radius}")
+        if not self.box_warp > 0:
+            raise ValueError(f"box_warp must be positive, got {self.box_warp}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-type dict (tuples become lists) for JSON."""
+        d = asdict(self)
+        d["sphere_centre"] = list(self.sphere_centre)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "StudentConfig":
+        """Inverse of :meth:`to_dict`; unknown keys raise ValueError (a checkpoint from another
+        model must not load silently)."""
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown StudentConfig keys: {sorted(unknown)}")
+        kw = dict(d)
+        if "sphere_centre" in kw:
+            kw["sphere_centre"] = tuple(kw["sphere_centre"])
+        return cls(**kw)
+
+
+@dataclass
+class StudentOutput:
+    """Student outputs at points (N, M, 3).
+
+    sdf: (N, M), negative inside. rgb: (N, M, 3) in [0, 1] (sigmoid). hair_logit: (N, M) (hair
+    probability = sigmoid). orientation: (N, M, 3) unit vectors, sign-free (o ≡ −o).
+    """
+
+    sdf: Tensor
+    rgb: Tensor
+    hair_logit: Tensor
+    orientation: Tensor
+
+    @property
+    def hair_prob(self) -> Tensor:
+        """Hair probability (N, M) = sigmoid(hair_logit)."""
+        return torch.sigmoid(self.hair_logit)
+
+
+class Student(nn.Module):
+    """The PanoHair student Ψ(x | T) (see the module docstring for the architecture).
+
+    Args:
+        config: :class:`StudentConfig` (defaults when None).
+
+    Parameters: ``mlp`` (the shared trunk), ``head_sdf``, ``head_rgb``, ``head_hair``,
+    ``head_orient`` (one Linear each) and ``sdf2dens.rho`` (learnable β). The sphere centre is a
+    non-persistent buffer (it lives in the config, not the state dict).
+    """
+
+    def __init__(self, config: StudentConfig | None = None):
+        super().__init__()
+        self.config = config if config is not None else StudentConfig()
+        cfg = self.config
+        trunk: list[nn.Module] = []
+        width = cfg.feature_dim
+        for _ in range(cfg.layers):
+            trunk += [nn.Linear(width, cfg.hidden), nn.Softplus()]
+            width = cfg.hidden
+        self.mlp = nn.Sequential(*trunk)
+        self.head_sdf = nn.Linear(cfg.hidden, 1)
+        self.head_rgb = nn.Linear(cfg.hidden, 3)
+        self.head_hair = nn.Linear(cfg.hidden, 1)
+        self.head_orient = nn.Linear(cfg.hidden, 3)
+        # Geometric initialisation: the residual starts at exactly zero, so s = sphere.
+        nn.init.zeros_(self.head_sdf.weight)
+        nn.init.zeros_(self.head_sdf.bias)
+        self.register_buffer(
+            "sphere_centre", torch.tensor(cfg.sphere_centre, dtype=torch.float32), persistent=False
+        )
+        self.sdf2dens = SDF2Dens(cfg.beta_init, cfg.beta_min)
+
+    # ----------------------------------------------------------------------------------------
+    # Evaluation
+    # ----------------------------------------------------------------------------------------
+
+    def _check(self, trigrid: Tensor, points: Tensor) -> None:
+        if trigrid.ndim != 6 or trigrid.shape[1] != 3 or trigrid.shape[2] != self.config.feature_dim:
+            raise ValueError(
+                f"trigrid must be (N, 3, C={self.config.feature_dim}, D, H, W), got {tuple(trigrid.shape)}"
+            )
+        if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] != trigrid.shape[0]:
+            raise ValueError(
+                f"points must be (N={trigrid.shape[0]}, M, 3), got {tuple(points.shape)}"
+            )
+
+    def _trunk(self, trigrid: Tensor, points: Tensor) -> Tensor:
+        """Hidden features h (N, M, hidden) at points (N, M, 3)."""
+        self._check(trigrid, points)
+        f = sample_trigrid(trigrid, points, self.config.box_warp)
+        return self.mlp(f)
+
+    def _sphere(self, points: Tensor) -> Tensor:
+        """|x − c0| − r0: (N, M)."""
+        c0 = self.sphere_centre.to(dtype=points.dtype, device=points.device)
+        return torch.linalg.vector_norm(points - c0, dim=-1) - self.config.sphere_radius
+
+    def _sdf_from_hidden(self, h: Tensor, points: Tensor) -> Tensor:
+        return self._sphere(points) + self.head_sdf(h)[..., 0]
+
+    def forward(self, trigrid: Tensor, points: Tensor) -> StudentOutput:
+        """All outputs at world points.
+
+        trigrid: (N, 3, C, D, H, W) teacher features; points: (N, M, 3) world coordinates.
+        Returns :class:`StudentOutput` (sdf (N, M), rgb (N, M, 3), hair_logit (N, M),
+        orientation (N, M, 3) unit). Differentiable w.r.t. the tri-grid, the points and the
+        parameters.
+        """
+        h = self._trunk(trigrid, points)
+        return StudentOutput(
+            sdf=self._sdf_from_hidden(h, points),
+            rgb=torch.sigmoid(self.head_rgb(h)),
+            hair_logit=self.head_hair(h)[..., 0],
+            orientation=F.normalize(self.head_orient(h), dim=-1, eps=1e-12),
+        )
+
+    def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
+        """Signed distance (N, M) at points (N, M, 3) (only the trunk and the SDF head run)."""
+        return self._sdf_from_hidden(self._trunk(trigrid, points), points)
+
+    def sdf_and_normal(
+        self, trigrid: Tensor, points: Tensor, create_graph: bool = False
+    ) -> tuple[Tensor, Tensor]:
+        """SDF (N, M) and its spatial gradient ∇s (N, M, 3) at points (N, M, 3), by autograd.
+
+        ∇s is the outward normal direction (unnormalised; |∇s| ≈ 1 for a true SDF).
+        create_graph=True keeps the gradient differentiable (for the eikonal and tangential
+        losses, which must train the SDF through the normal). With create_graph=False the
+        gradient is detached, and the call works inside ``torch.no_grad()`` too (gradient mode is
+        enabled locally). The returned SDF carries the caller's autograd state: attached when the
+        caller has gradients enabled, detached under ``no_grad``.
+        """
+        outer = torch.is_grad_enabled()
+        with torch.enable_grad():
+            x = points if points.requires_grad else points.detach().requires_grad_(True)
+            s = self.sdf(trigrid, x)
+            (grad,) = torch.autograd.grad(
+                s.sum(), x, create_graph=create_graph, retain_graph=create_graph or outer
+            )
+        if not outer:
+            s, grad = s.detach(), grad.detach()
+        return s, grad
+
+    def density(self, sdf: Tensor) -> Tensor:
+        """Density σ (...) of SDF values (...) with the learnable β (paper Eq. 1 applied to −s)."""
+        return self.sdf2dens(sdf)
+
+    @property
+    def beta(self) -> Tensor:
+        """Current β (0-dim tensor)."""
+        return self.sdf2dens.beta
+
+    def field(self, trigrid: Tensor) -> Callable[[Tensor], tuple[Tensor, dict[str, Tensor]]]:
+        """A field for :func:`panohair.render.volume.render_rays` (use ``activation=self.sdf2dens``).
+
+        trigrid: (N, 3, C, D, H, W). The closure maps points (N, M, 3) to (raw, values) with raw the
+        SDF (N, M) and values {"rgb": (N, M, 3), "hair": (N, M, 1) hair probability}, so the
+        rendered values are the colour image and the soft hair mask.
+        """
+
+        def _field(points: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+            out = self(trigrid, points)
+            return out.sdf, {"rgb": out.rgb, "hair": out.hair_prob[..., None]}
+
+        return _field
+
+    # ----------------------------------------------------------------------------------------
+    # Configuration
+    # ----------------------------------------------------------------------------------------
+
+    def config_dict(self) -> dict[str, Any]:
+        """The configuration as plain JSON types (store next to the state dict)."""
+        return self.config.to_dict()
+
+    @classmethod
+    def from_config_dict(cls, d: Mapping[str, Any]) -> "Student":
+        """A freshly initialised student from :meth:`config_dict`'s output (load weights after)."""
+        return cls(StudentConfig.from_dict(d))
+
+    def extra_repr(self) -> str:
+        c = self.config
+        return (
+            f"feature_dim={c.feature_dim}, hidden={c.hidden}, layers={c.layers}, "
+            f"sphere=({', '.join(f'{v:g}' for v in c.sphere_centre)}; r={c.sphere_radius:g})"
+        )
