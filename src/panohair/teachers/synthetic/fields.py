@@ -636,10 +636,11 @@ class SyntheticHeads:
         col = col * (1 - pupil.unsqueeze(-1)) + t(PUPIL) * pupil.unsqueeze(-1)
         return col
 
-    def _stripes(self, F: dict, P) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def _stripes(self, F: dict, P, wavelength: float = STRIPE_WAVELENGTH) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Strand texture: (stripes ∈ [−1, 1], contrast fade ∈ [0, 1], cluster jitter), each (N, M).
 
-        The octave K = 15·2^j whose surface wavelength 2π / (K |∇_s A|) is nearest 0.005 is
+        The octave K = 15·2^j whose surface wavelength 2π / (K |∇_s A|) is nearest ``wavelength``
+        (0.005 by default) is
         blended with the next one by the fractional octave index (continuous, so the texture has
         no seams; K stays an integer so atan2's branch cut is invisible).
         """
@@ -648,7 +649,7 @@ class SyntheticHeads:
         phase = 2.0 * math.pi * P["texture_phase"]
         k_min, n_oct = STRIPE_BANDS[0], len(STRIPE_BANDS)
         # continuous octave index: K(jf) = k_min·2^jf has wavelength exactly STRIPE_WAVELENGTH
-        jf = torch.log2(2.0 * math.pi / (STRIPE_WAVELENGTH * k_min * gnorm)).clamp(0.0, n_oct - 1.0)
+        jf = torch.log2(2.0 * math.pi / (wavelength * k_min * gnorm)).clamp(0.0, n_oct - 1.0)
         j0 = torch.floor(jf).clamp(max=n_oct - 2.0)
         fr = jf - j0
         w1 = fr * fr * (3.0 - 2.0 * fr)  # smoothstep
@@ -660,13 +661,18 @@ class SyntheticHeads:
         s1 = torch.cos(k1 * A + ph1) + 0.3 * torch.cos(2.0 * k1 * A + 1.7 * phase + 2.1 * (j0 + 1.0))
         stripes = ((1.0 - w1) * s0 + w1 * s1) / 1.3
         lam_coarsest = 2.0 * math.pi / (k_min * gnorm)
-        fade = _sigmoid_step(lam_coarsest - STRIPE_MIN_WAVELENGTH, 0.0004)
+        scale = wavelength / STRIPE_WAVELENGTH
+        fade = _sigmoid_step(lam_coarsest - STRIPE_MIN_WAVELENGTH * scale, 0.0004 * scale)
         jitter = (torch.cos(7 * A + phase) * torch.cos(19 * A + 2 * phase)
                   + 0.5 * torch.cos(53 * A + 3 * phase) + 0.3 * torch.sin(2 * math.pi * 4.0 * ell + phase))
         return stripes, fade, jitter / 1.8
 
-    def albedo(self, x: torch.Tensor) -> torch.Tensor:
+    def albedo(self, x: torch.Tensor, stripe_wavelength: float = STRIPE_WAVELENGTH) -> torch.Tensor:
         """Surface colour in [0, 1]: (N, M, 3) → (N, M, 3).
+
+        ``stripe_wavelength`` (world units) selects the strand-texture octave: 0.005 is ≈ 4.3 px in
+        a 512² PanoHead render (the Gabor filter's wavelength); renders at other sizes scale it so
+        that the texture stays resolvable (mip-mapping), the orientation it encodes unchanged.
 
         Skin (tone curve, eyes, brows, lips) where the head is the nearer surface, hair elsewhere:
         base colour × (1 + 0.45·fade·stripes + 0.12·jitter), blended toward skin between strands
@@ -678,7 +684,7 @@ class SyntheticHeads:
         head = self._head(px, py, pz, P)[0]
         lab = torch.sigmoid((head - F["hair_sdf"]) / 0.0005).unsqueeze(-1)
         skin = self._skin_albedo(x, P)
-        stripes, fade, jitter = self._stripes(F, P)
+        stripes, fade, jitter = self._stripes(F, P, stripe_wavelength)
         bright = 1.0 + 0.45 * fade * stripes + 0.12 * jitter
         hair_c = self.hair_colour().to(device=x.device, dtype=x.dtype).unsqueeze(1)
         hair = hair_c * bright.unsqueeze(-1)

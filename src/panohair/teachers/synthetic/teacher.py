@@ -54,7 +54,7 @@ from panohair.render.volume import march
 from panohair.student.trigrid import PLANE_AXES
 from panohair.supervision.gabor import orientation_map
 from panohair.teachers.base import TeacherRender
-from panohair.teachers.synthetic.fields import SyntheticHeads
+from panohair.teachers.synthetic.fields import STRIPE_WAVELENGTH, SyntheticHeads
 
 LIGHTS = ((0.25, 0.5, 0.83), (-0.3, 0.45, -0.84))
 AMBIENT = 0.45
@@ -77,6 +77,9 @@ class SyntheticTeacherConfig:
     coarse_samples: int = 128
     chunk: int = 65536
     cache_size: int = 8
+    texture_lod: bool = True
+    """Scale the strand-texture wavelength with the render size (0.005 world units at 512², i.e.
+    ≈ 4.3 px at every size), so the Gabor filter resolves the strands at training resolutions."""
 
 
 def _light_dirs(device, dtype) -> Tensor:
@@ -211,7 +214,8 @@ class SyntheticTeacher:
         return torch.where(ok, t_final, torch.full_like(t_final, far)), ok
 
     # ------------------------------------------------------------------ rendering
-    def _shade(self, heads: SyntheticHeads, origins: Tensor, dirs: Tensor, t_hit: Tensor) -> dict[str, Tensor]:
+    def _shade(self, heads: SyntheticHeads, origins: Tensor, dirs: Tensor, t_hit: Tensor,
+               stripe_wavelength: float = STRIPE_WAVELENGTH) -> dict[str, Tensor]:
         """Opacity (N, R), lit colour (N, R, 3), hair label (N, R), orientation (N, R, 3) of rays
         (N, R, 3) that cross the surface at depth t_hit (N, R)."""
         cfg = self.config
@@ -232,7 +236,7 @@ class SyntheticTeacher:
         shade = AMBIENT + (1 - AMBIENT) * lambert
         return {
             "opacity": opacity,
-            "colour": (heads.albedo(surf) * shade[..., None]).clamp(0, 1),
+            "colour": (heads.albedo(surf, stripe_wavelength) * shade[..., None]).clamp(0, 1),
             "label": heads.hair_label(surf, soft=5e-4),
             "orientation": heads.orientation(surf),
         }
@@ -252,6 +256,7 @@ class SyntheticTeacher:
         surf = origins + t_hit[..., None] * dirs
         n, r = t_hit.shape
         # Shading runs on the rays that hit (per head, since counts differ), then is scattered back.
+        wavelength = STRIPE_WAVELENGTH * (512 / resolution if cfg.texture_lod else 1.0)
         shapes = {"opacity": (), "colour": (3,), "label": (), "orientation": (3,)}
         shaded = {k: surf.new_zeros(n, r, *shape) for k, shape in shapes.items()}
         for i in range(n):
@@ -259,7 +264,7 @@ class SyntheticTeacher:
             if idx.numel() == 0:
                 continue
             sh = self._shade(heads.select(slice(i, i + 1)), origins[i:i + 1, idx], dirs[i:i + 1, idx],
-                             t_hit[i:i + 1, idx])
+                             t_hit[i:i + 1, idx], wavelength)
             rows = (torch.full_like(idx, i), idx)
             shaded = {k: v.index_put(rows, sh[k][0]) for k, v in shaded.items()}
         opacity, colour, label, orientation = (shaded[k] for k in shapes)
