@@ -38,6 +38,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.teachers.synthetic.export:run",
         "render a synthetic-teacher head (images, masks, orientation maps) and export its truth",
     ),
+    "train": Command(
+        config.TrainConfig,
+        "panohair.train.trainer:run",
+        "distil a student from the teacher (single process, or under torchrun)",
+    ),
 }
 
 

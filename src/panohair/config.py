@@ -47,3 +47,50 @@ class TeacherRenderConfig:
     """Grid size of the exact truth meshes (64 to 512)."""
     device: str = "cpu"
     """Torch device, e.g. cpu or cuda."""
+
+
+@dataclass
+class TrainConfig:
+    """Distil a student Ψ from a teacher (the synthetic one by default): a fresh z ~ N(0, I) every
+    iteration, k overlapping views, the paper's losses (Eq. 4 and its supplement)."""
+
+    out: Path = Path("runs/student")
+    """Run folder: checkpoints (safetensors + JSON), TensorBoard logs, loss curve."""
+    steps: int = 2000
+    """Total optimisation steps (a resumed run continues up to this number)."""
+    latents_per_step: int = 1
+    """Latents per step (per process under torchrun)."""
+    views: int = 3
+    """k views per latent, each overlapping the first by more than 70 %."""
+    single_view: bool = False
+    """Projection loss in the first view only (the paper's ablation)."""
+    tangential: bool = True
+    """Use the tangential loss L_tan (off for the ablation)."""
+    student_resolution: int = 64
+    """Student render size (full images, one ray per pixel)."""
+    teacher_resolution: int = 256
+    """Teacher render size for I⁺, I_M and the Gabor map (resampled to the student's size)."""
+    coarse_samples: int = 32
+    """Stratified samples per student ray."""
+    fine_samples: int = 32
+    """Importance samples per student ray."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    density_decay_end: int = 20000
+    """Step at which the density loss weight δ(t) reaches 0 (paper: 20k)."""
+    eikonal: float = 0.1
+    """Weight of the eikonal term (our addition; 0 for the paper's exact loss)."""
+    checkpoint_every: int = 100
+    """Steps between checkpoints (a killed run loses at most this many)."""
+    log_every: int = 10
+    """Steps between TensorBoard scalars."""
+    image_every: int = 200
+    """Steps between TensorBoard image grids."""
+    resume: bool = False
+    """Continue from the latest checkpoint in --out (exactly: weights, optimiser, RNG, step)."""
+    seed: int = 0
+    """Seed of latents, views and ray jitter."""
+    hidden: int = 128
+    """Width of the student's hidden layers."""
+    device: str = "cpu"
+    """Torch device (cuda under torchrun picks cuda:LOCAL_RANK)."""

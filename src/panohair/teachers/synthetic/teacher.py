@@ -91,6 +91,8 @@ class SyntheticTeacher:
 
     name = "synthetic"
     z_dim = 512
+    background = BACKGROUND
+    """Grey level behind the head in I⁺; the student composites its renders over the same."""
 
     def __init__(self, config: SyntheticTeacherConfig = SyntheticTeacherConfig(), device="cpu"):
         self.config = config

@@ -1,0 +1,291 @@
+"""Distillation training: a fresh latent every step, k overlapping views, the paper's losses.
+
+One step (per process):
+1. z ~ N(0, I) and k cameras overlapping the first by > 70 % (geometry/cameras.py), drawn from a
+   generator seeded by (seed, rank, step): resuming needs no RNG state and ranks never collide.
+2. Teacher: tri-grid T_f, I⁺, I_M and the Gabor map I_O (+ confidence) of each view, resampled to
+   the student's resolution (images by area, angles as doubled-angle vectors).
+3. Student: full renders of the k views (Eq. 1 + Eq. 3, PanoHead's stratified + importance
+   sampling), surface points by the first sign change, and at those points the hair label, the
+   orientation and the SDF gradient.
+4. Loss (train/losses.py): λ1·δ(t)·density L1 + λ2·image MSE + λ3·hair BCE + λ4·L_tan + λ5·L_proj
+   (+ eikonal). Under torchrun the gradients are all-reduced (averaged) before the Adam step.
+
+Checkpoints (safetensors + JSON, atomic) every ``checkpoint_every`` steps hold the student, the
+optimiser and the step; ``--resume`` continues bit-exactly (tests/train/test_trainer.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from torch import Tensor
+
+from panohair.config import TrainConfig
+from panohair.devices import resolve_device
+from panohair.errors import InputError, require
+from panohair.geometry.cameras import sample_overlapping_views
+from panohair.geometry.projection import resample_orientation
+from panohair.io.atomic import ensure_dir
+from panohair.io.checkpoints import (
+    load_checkpoint,
+    load_state_strict,
+    optimizer_state_from_tensors,
+    optimizer_state_to_tensors,
+    save_checkpoint,
+)
+from panohair.progress import progress_bar
+from panohair.render.rays import camera_rays
+from panohair.render.surface import first_sign_change
+from panohair.render.volume import render_rays
+from panohair.student.model import Student, StudentConfig
+from panohair.supervision.gabor import CONFIDENCE_THRESHOLD
+from panohair.train.losses import (
+    LossWeights,
+    density_l1,
+    eikonal_loss,
+    hair_bce,
+    image_mse,
+    projection_loss,
+    tangential_loss,
+    total_loss,
+    weighted_terms,
+)
+
+CHECKPOINT_NAME = "checkpoint"
+
+
+def step_generator(seed: int, rank: int, step: int) -> torch.Generator:
+    """The generator of one step of one process: a pure function of (seed, rank, step)."""
+    return torch.Generator().manual_seed(((seed * 1_000_003 + rank) * 1_000_033 + step) % (2**63 - 1))
+
+
+def teacher_targets(teacher, z: Tensor, cameras: Tensor, resolution: int, size: int) -> dict[str, Tensor]:
+    """Supervision of the k views of each latent, at the student's resolution ``size``.
+
+    z: (B, 512); cameras: (B·k, 25), k consecutive views per latent. Returns image (B·k, 3, s, s),
+    hair (B·k, s, s), gabor_theta and gabor_weight (B·k, s, s) (weight: hair × [confidence above
+    the threshold], resampled as doubled-angle vectors, so it also falls where angles disagree).
+    """
+    k = cameras.shape[0] // z.shape[0]
+    zk = z.repeat_interleave(k, 0)
+    with torch.no_grad():
+        r = teacher.render(zk, cameras, resolution, gabor=True)
+        hair = r.hair_mask[:, 0]
+        weight = hair * (r.gabor.confidence > CONFIDENCE_THRESHOLD)
+        theta, strength = resample_orientation(r.gabor.theta, size, weight=weight)
+        return {
+            "image": F.interpolate(r.image, size=(size, size), mode="area"),
+            "hair": F.interpolate(hair[:, None], size=(size, size), mode="area")[:, 0],
+            "gabor_theta": theta,
+            "gabor_weight": strength,
+        }
+
+
+def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, cameras: Tensor,
+                       targets: dict[str, Tensor], cfg: TrainConfig, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
+    """The loss terms of one step. trigrid: (B, 3, 32, D, H, W); cameras (B·k, 25)."""
+    n_views, s = cameras.shape[0], cfg.student_resolution
+    k = n_views // z.shape[0]
+    tg = trigrid.repeat_interleave(k, 0)
+    origins, dirs = camera_rays(cameras, s)
+    out = render_rays(model.field(tg), origins, dirs, n_coarse=cfg.coarse_samples,
+                      n_fine=cfg.fine_samples, generator=generator, activation=model.sdf2dens)
+    background = getattr(teacher, "background", 0.0)
+    rgb = out.values["rgb"] + (1 - out.opacity[..., None]) * background
+    image = rgb.transpose(1, 2).reshape(n_views, 3, s, s)
+
+    # Surface points: first sign change of the sampled SDF, differentiable through the crossing.
+    t_hit, hit = first_sign_change(out.raw, out.t_samples)
+    # Labels, orientations and normals are read at the surface points found; the points themselves
+    # are held fixed there, so that the orientation and label losses (λ3..λ5 = 10) cannot move the
+    # geometry: it learns from the density, image and eikonal terms.
+    x_s = (origins + t_hit[..., None] * dirs).detach()
+    sdf_s, grad_s = model.sdf_and_normal(tg, x_s, create_graph=True)
+    pred = model(tg, x_s)
+    hair_prob = torch.where(hit, pred.hair_prob, torch.zeros_like(pred.hair_prob))
+    hair_target = targets["hair"].reshape(n_views, -1)
+
+    terms: dict[str, Tensor] = {}
+    with torch.no_grad():
+        beta = model.sdf2dens.beta.detach()
+        mids = origins[:, :, None] + out.t[..., None] * dirs[:, :, None]
+        teacher_density = teacher.density(z.repeat_interleave(k, 0), mids.reshape(n_views, -1, 3), beta=float(beta))
+    terms["density"] = density_l1(out.density.reshape(n_views, -1), teacher_density)
+    terms["image"] = image_mse(image, targets["image"])
+    # Labels are learnt where the student has a surface; the silhouette itself is the image and
+    # density terms' job (a missed pixel has no label to correct).
+    terms["hair"] = hair_bce(hair_prob, hair_target, valid=hit.float())
+    hair_weight = (hair_target * hit).detach()
+    # The normal in L_tan is held fixed too: L_tan turns the orientations toward the tangent plane.
+    if cfg.tangential:
+        terms["tangential"] = tangential_loss(pred.orientation.reshape(-1, 3), grad_s.detach().reshape(-1, 3),
+                                              hair_weight.reshape(-1))
+    terms["eikonal"] = eikonal_loss(grad_s.reshape(-1, 3), hit.reshape(-1).float())
+
+    depth = torch.where(hit, t_hit, torch.full_like(t_hit, float("inf"))).detach().reshape(n_views, s, s)
+    proj, stats = [], {}
+    for b in range(z.shape[0]):
+        v0 = b * k
+        sel = hit[v0]
+        loss_b, st = projection_loss(
+            x_s[v0][sel], pred.orientation[v0][sel], cameras[v0: v0 + k],
+            targets["gabor_theta"][v0: v0 + k], targets["gabor_weight"][v0: v0 + k],
+            visible_depth=depth[v0: v0 + k], single_view=cfg.single_view,
+            point_weight=hair_target[v0][sel],
+        )
+        proj.append(loss_b)
+        stats = st
+    terms["projection"] = torch.stack(proj).mean()
+    info = {"beta": float(beta), "hit_share": float(hit.float().mean()),
+            "projection_valid": [int(v) for v in stats.get("valid", [])]}
+    return terms, info
+
+
+class Trainer:
+    """Single-process or torchrun training of a student on a teacher."""
+
+    def __init__(self, cfg: TrainConfig, teacher=None):
+        require(cfg.steps >= 1, f"steps {cfg.steps} must be at least 1")
+        require(1 <= cfg.views <= 8, f"views {cfg.views} is out of range [1, 8]")
+        require(16 <= cfg.student_resolution <= 256, f"student resolution {cfg.student_resolution} is out of range [16, 256]")
+        require(64 <= cfg.teacher_resolution <= 1024, f"teacher resolution {cfg.teacher_resolution} is out of range [64, 1024]")
+        require(cfg.checkpoint_every >= 1, "checkpoint_every must be at least 1")
+        self.cfg = cfg
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+        device = cfg.device
+        if device.startswith("cuda") and self.world > 1:
+            device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
+        self.device = resolve_device(device)
+        if teacher is None:
+            from panohair.teachers.synthetic.teacher import SyntheticTeacher
+
+            teacher = SyntheticTeacher(device=self.device)
+        self.teacher = teacher
+        with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
+            torch.manual_seed(cfg.seed)
+            self.model = Student(StudentConfig(hidden=cfg.hidden)).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.weights = LossWeights(density_decay_end=cfg.density_decay_end, eikonal=cfg.eikonal,
+                                   tangential=LossWeights.tangential if cfg.tangential else 0.0)
+        self.step = 0
+        self.out = ensure_dir(cfg.out) if self.rank == 0 else Path(cfg.out)
+        self.history: list[dict] = []
+        if cfg.resume:
+            self.load(self.out / CHECKPOINT_NAME)
+
+    # ---------------------------------------------------------------- checkpoints
+    def state(self) -> tuple[dict[str, Tensor], dict]:
+        tensors = {f"student.{k}": v for k, v in self.model.state_dict().items()}
+        opt_tensors, opt_meta = optimizer_state_to_tensors(self.optimizer)
+        tensors.update(opt_tensors)
+        meta = {"kind": "panohair-student-training", "step": self.step, "student": self.model.config_dict(),
+                "optimizer": opt_meta, "train": {k: str(v) for k, v in asdict(self.cfg).items()},
+                "teacher": getattr(self.teacher, "name", "unknown"), "history": self.history}
+        return tensors, meta
+
+    def save(self) -> None:
+        if self.rank == 0:
+            tensors, meta = self.state()
+            save_checkpoint(self.out / CHECKPOINT_NAME, tensors, meta)
+
+    def load(self, path: Path) -> None:
+        tensors, meta = load_checkpoint(path, device=self.device)
+        if meta.get("kind") != "panohair-student-training":
+            raise InputError(f"{path} is not a panohair training checkpoint")
+        saved = Student.from_config_dict(meta["student"]).config_dict()
+        if saved != self.model.config_dict():
+            raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
+        load_state_strict(self.model, tensors, prefix="student.", source=str(path))
+        optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
+        self.step = int(meta["step"])
+        self.history = list(meta.get("history", []))
+
+    # ---------------------------------------------------------------- training
+    def train_step(self, batch_step: int | None = None) -> dict[str, float]:
+        """One optimisation step; ``batch_step`` draws that step's batch instead (tests use 0 to
+        repeat one batch)."""
+        cfg = self.cfg
+        g = step_generator(cfg.seed, self.rank, self.step if batch_step is None else batch_step)
+        z = torch.randn(cfg.latents_per_step, 512, generator=g).to(self.device)
+        cameras = torch.cat([sample_overlapping_views(cfg.views, g) for _ in range(cfg.latents_per_step)]).to(self.device)
+        with torch.no_grad():
+            trigrid = self.teacher.trigrid(z)
+        targets = teacher_targets(self.teacher, z, cameras, cfg.teacher_resolution, cfg.student_resolution)
+        terms, info = distillation_terms(self.model, self.teacher, z, trigrid, cameras, targets, cfg, g)
+        loss = total_loss(terms, self.weights, self.step)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.world > 1:
+            for p in self.model.parameters():
+                if p.grad is not None:
+                    dist.all_reduce(p.grad)
+                    p.grad /= self.world
+        self.optimizer.step()
+        self.step += 1
+        row = {"step": self.step, "loss": float(loss.detach())}
+        row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
+        row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
+        row.update({"beta": info["beta"], "hit_share": info["hit_share"]})
+        return row
+
+    def run(self) -> list[dict]:
+        cfg = self.cfg
+        writer = None
+        if self.rank == 0:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                writer = SummaryWriter(str(self.out / "tensorboard"), purge_step=self.step or None)
+            except ImportError:  # tensorboard is optional at run time; the CSV log always exists
+                writer = None
+        t0 = time.perf_counter()
+        with progress_bar() as bar:
+            task = bar.add_task("training", total=cfg.steps, completed=self.step, status="")
+            while self.step < cfg.steps:
+                row = self.train_step()
+                bar.update(task, completed=self.step, status=f"loss {row['loss']:.4f}")
+                if self.step % cfg.log_every == 0 or self.step == cfg.steps:
+                    row["seconds"] = round(time.perf_counter() - t0, 3)
+                    self.history.append(row)
+                    if writer is not None:
+                        for key, value in row.items():
+                            if key != "step":
+                                writer.add_scalar(key, value, self.step)
+                if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
+                    self.save()
+        if writer is not None:
+            writer.close()
+        if self.rank == 0:
+            self.write_log()
+        return self.history
+
+    def write_log(self) -> None:
+        if not self.history:
+            return
+        keys = sorted({k for row in self.history for k in row}, key=lambda k: (k != "step", k))
+        path = self.out / "losses.csv"
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(self.history)
+
+
+def run(cfg: TrainConfig) -> None:
+    """``panohair train``."""
+    trainer = Trainer(cfg)
+    history = trainer.run()
+    if trainer.rank == 0 and history:
+        print(json.dumps({"step": trainer.step, "loss": history[-1]["loss"],
+                          "checkpoint": str(trainer.out / (CHECKPOINT_NAME + ".safetensors"))}))

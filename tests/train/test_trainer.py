@@ -1,0 +1,47 @@
+"""Distillation training: the loss falls on a repeated batch, and resuming is exact."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+from panohair.config import TrainConfig
+from panohair.errors import InputError
+from panohair.teachers.synthetic.teacher import SyntheticTeacher, SyntheticTeacherConfig
+from panohair.train.trainer import Trainer
+
+SMALL_TEACHER = SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32, trigrid_resolution=64)
+
+
+def small(out: Path, **kw) -> TrainConfig:
+    base = TrainConfig(out=out, steps=4, student_resolution=16, teacher_resolution=64, coarse_samples=24,
+                       fine_samples=16, hidden=32, checkpoint_every=2, log_every=1, lr=5e-4)
+    return replace(base, **kw)
+
+
+def test_a_few_steps_lower_the_loss_on_a_fixed_batch(tmp_path):
+    trainer = Trainer(small(tmp_path), teacher=SyntheticTeacher(SMALL_TEACHER))
+    losses = [trainer.train_step(batch_step=0)["loss"] for _ in range(8)]
+    assert losses[-1] < losses[0], losses
+    assert all(torch.isfinite(torch.tensor(losses)))
+
+
+def test_resume_gives_the_same_losses_as_an_uninterrupted_run(tmp_path):
+    straight = Trainer(small(tmp_path / "a"), teacher=SyntheticTeacher(SMALL_TEACHER))
+    full = [row["loss"] for row in straight.run()]
+    first = Trainer(small(tmp_path / "b", steps=2), teacher=SyntheticTeacher(SMALL_TEACHER))
+    first.run()
+    resumed = Trainer(small(tmp_path / "b", resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert resumed.step == 2
+    rest = [row["loss"] for row in resumed.run()]
+    assert rest[-2:] == full[-2:]  # bitwise: the same floats
+    for name, p in straight.model.state_dict().items():
+        assert torch.equal(p, resumed.model.state_dict()[name]), name
+    assert (tmp_path / "b" / "losses.csv").exists()
+
+
+def test_resume_refuses_a_different_student(tmp_path):
+    Trainer(small(tmp_path, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    with pytest.raises(InputError, match="student configuration differs"):
+        Trainer(small(tmp_path, resume=True, hidden=16), teacher=SyntheticTeacher(SMALL_TEACHER))
