@@ -6,6 +6,12 @@ sin γ > 0.2), the π-ambiguous angle between the Gabor orientation of I⁺ and 
 the confidence threshold. Cost: seconds per 512² image (render + Gabor) and per tri-grid.
 
     .venv/bin/python benchmarks/teacher_fidelity.py [--seeds 1000-1099] [--views 5] [--resolution 512]
+
+On two cores the standard set takes about an hour; shard it over processes and merge:
+
+    benchmarks/teacher_fidelity.py --seeds 1000-1049 --save a.npz &
+    benchmarks/teacher_fidelity.py --seeds 1050-1099 --save b.npz
+    benchmarks/teacher_fidelity.py --merge a.npz b.npz
 """
 
 from __future__ import annotations
@@ -14,10 +20,11 @@ import argparse
 import json
 import time
 
+import numpy as np
 import torch
 
 from panohair.geometry.cameras import standard_views
-from panohair.geometry.projection import orientation_error
+from panohair.eval.metrics import gabor_fidelity
 from panohair.supervision.gabor import CONFIDENCE_THRESHOLD
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.teachers.synthetic.teacher import SyntheticTeacher
@@ -29,7 +36,16 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=5)
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--json", default=None, help="also write the figures to this file")
+    ap.add_argument("--save", default=None, help="write the raw per-pixel errors and timings (.npz)")
+    ap.add_argument("--merge", nargs="+", default=None, help="combine --save files instead of running")
     args = ap.parse_args()
+    if args.merge:
+        parts = [np.load(f) for f in args.merge]
+        report(np.concatenate([p["errors_deg"] for p in parts]), sum(int(p["confident"]) for p in parts),
+               sum(int(p["hair"]) for p in parts), np.concatenate([p["render_s"] for p in parts]),
+               np.concatenate([p["trigrid_s"] for p in parts]), "+".join(str(p["seeds"]) for p in parts),
+               int(parts[0]["views"]), int(parts[0]["resolution"]), args.json)
+        return
     lo, hi = (int(v) for v in args.seeds.split("-"))
     teacher = SyntheticTeacher()
     errors, confident, hair_total = [], 0, 0
@@ -43,26 +59,34 @@ def main() -> None:
             t = time.perf_counter()
             r = teacher.render(z, c[None], args.resolution)
             render_s.append(time.perf_counter() - t)
-            hair = r.hair_mask[0, 0] > 0.5
-            sel = hair & (r.gabor.confidence[0] > CONFIDENCE_THRESHOLD) & (r.extras["theta_weight"][0] > 0.2)
-            errors.append(orientation_error(r.gabor.theta[0][sel], r.extras["theta_true"][0][sel]))
+            err, sel = gabor_fidelity(r.gabor.theta, r.gabor.confidence, r.extras["theta_true"],
+                                      r.extras["theta_weight"], r.hair_mask[:, 0])
+            errors.append(err)
             confident += int(sel.sum())
-            hair_total += int(hair.sum())
+            hair_total += int((r.hair_mask > 0.5).sum())
         print(f"seed {seed}: {sum(e.numel() for e in errors)} confident hair pixels so far", flush=True)
-    err = torch.rad2deg(torch.cat(errors))
+    err = torch.cat(errors).numpy()
+    if args.save:
+        np.savez(args.save, errors_deg=err, confident=confident, hair=hair_total, render_s=np.array(render_s),
+                 trigrid_s=np.array(trigrid_s), seeds=args.seeds, views=args.views, resolution=args.resolution)
+    report(err, confident, hair_total, np.array(render_s), np.array(trigrid_s), args.seeds, args.views,
+           args.resolution, args.json)
+
+
+def report(err, confident, hair_total, render_s, trigrid_s, seeds, views, resolution, json_path) -> None:
     figures = {
-        "seeds": args.seeds, "views": args.views, "resolution": args.resolution,
-        "gabor_vs_true_median_deg": round(float(err.median()), 3),
-        "gabor_vs_true_mean_deg": round(float(err.mean()), 3),
+        "seeds": seeds, "views": views, "resolution": resolution,
+        "gabor_vs_true_median_deg": round(float(np.median(err)), 3),
+        "gabor_vs_true_mean_deg": round(float(np.mean(err)), 3),
         "confident_hair_share": round(confident / max(hair_total, 1), 4),
         "confidence_threshold": CONFIDENCE_THRESHOLD,
-        "seconds_per_image": round(sorted(render_s)[len(render_s) // 2], 3),
-        "seconds_per_trigrid": round(sorted(trigrid_s)[len(trigrid_s) // 2], 3),
+        "seconds_per_image": round(float(np.median(render_s)), 3),
+        "seconds_per_trigrid": round(float(np.median(trigrid_s)), 3),
         "torch_threads": torch.get_num_threads(),
     }
     print(json.dumps(figures, indent=2))
-    if args.json:
-        with open(args.json, "w") as f:
+    if json_path:
+        with open(json_path, "w") as f:
             json.dump(figures, f, indent=2)
 
 

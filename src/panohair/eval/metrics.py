@@ -387,3 +387,27 @@ def markdown_table(rows: Mapping[str, EvalFigures], digits: int = 3) -> str:
             cells.append(f"**{text}**" if name in best and round(v, digits) == best[name] else text)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# Gabor fidelity (synthetic teacher: Gabor map vs. the true projected orientation)
+# --------------------------------------------------------------------------------------------
+
+MIN_LINE_WEIGHT = 0.2
+"""Plücker weight sin γ below which a true 2D orientation is too foreshortened to compare."""
+
+
+@torch.no_grad()
+def gabor_fidelity(gabor_theta: Tensor, gabor_confidence: Tensor, true_theta: Tensor,
+                   true_weight: Tensor, hair_mask: Tensor,
+                   threshold: float = CONFIDENCE_THRESHOLD) -> tuple[Tensor, Tensor]:
+    """Angle between the Gabor map and the true 2D orientation on confident hair pixels.
+
+    All inputs (N, H, W): Gabor angle and confidence, the true projected angle and its Plücker
+    weight sin γ, the hair mask (> 0.5 is hair). A pixel is compared when it is hair, its Gabor
+    confidence is above ``threshold`` and sin γ > :data:`MIN_LINE_WEIGHT`.
+    Returns (errors in degrees (P,) over the compared pixels, the selection mask (N, H, W)).
+    """
+    select = (hair_mask > 0.5) & (gabor_confidence > threshold) & (true_weight > MIN_LINE_WEIGHT)
+    err = torch.rad2deg(orientation_error(gabor_theta[select], true_theta[select]))
+    return err, select

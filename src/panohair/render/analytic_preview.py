@@ -22,7 +22,8 @@ from panohair.config import AnalyticPreviewConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
 from panohair.geometry.cameras import sample_overlapping_views, view_overlap
-from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, with_legend, project_orientations
+from panohair.eval.metrics import gabor_fidelity
+from panohair.geometry.projection import angle_to_rgb, orientation_legend, project_orientations, with_legend
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import track
@@ -116,8 +117,9 @@ def run(cfg: AnalyticPreviewConfig) -> dict:
         v = render_view(cams[i: i + 1], cfg.resolution, stripes, device)
         gabor = orientation_map(v["image"][None])
         conf = gabor.confidence[0]
-        sel = v["hair"] & (conf > CONFIDENCE_THRESHOLD) & (v["weight"] > 0.2)
-        err = torch.rad2deg(orientation_error(gabor.theta[0][sel], v["theta"][sel]))
+        err, sel = gabor_fidelity(gabor.theta, gabor.confidence, v["theta"][None], v["weight"][None],
+                                  v["hair"][None].float())
+        sel = sel[0]
         per_view.append({
             "overlap_with_first": float(view_overlap(cams[:1], cams[i: i + 1])[0]),
             "hair_pixels": int(v["hair"].sum()),

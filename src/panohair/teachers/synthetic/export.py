@@ -12,7 +12,8 @@ from panohair.config import TeacherRenderConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
 from panohair.geometry.cameras import orbit_poses
-from panohair.geometry.projection import angle_to_rgb, orientation_error, orientation_legend, with_legend
+from panohair.eval.metrics import gabor_fidelity
+from panohair.geometry.projection import angle_to_rgb, orientation_legend, with_legend
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import track
@@ -39,8 +40,8 @@ def run(cfg: TeacherRenderConfig) -> dict:
         r = teacher.render(z, cams[i: i + 1], cfg.resolution)
         hair = r.hair_mask[0, 0] > 0.5
         conf = r.gabor.confidence[0]
-        sel = hair & (conf > CONFIDENCE_THRESHOLD) & (r.extras["theta_weight"][0] > 0.2)
-        err = torch.rad2deg(orientation_error(r.gabor.theta[0][sel], r.extras["theta_true"][0][sel]))
+        err, sel = gabor_fidelity(r.gabor.theta, r.gabor.confidence, r.extras["theta_true"],
+                                  r.extras["theta_weight"], r.hair_mask[:, 0])
         views.append({
             "camera": cams[i].tolist(),
             "hair_pixels": int(hair.sum()),
