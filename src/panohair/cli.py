@@ -43,6 +43,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.train.trainer:run",
         "distil a student from the teacher (single process, or under torchrun)",
     ),
+    "eval": Command(
+        config.EvalConfig,
+        "panohair.eval.evaluate:run",
+        "standard metrics of a student on the standard set (JSON + markdown table)",
+    ),
 }
 
 

@@ -94,3 +94,24 @@ class TrainConfig:
     """Width of the student's hidden layers."""
     device: str = "cpu"
     """Torch device (cuda under torchrun picks cuda:LOCAL_RANK)."""
+
+
+@dataclass
+class EvalConfig:
+    """Evaluate a student on the standard set (DESIGN.md): hair IoU, L_proj, L_tan, Angle3D and
+    Chamfer against the synthetic teacher; JSON and a markdown table."""
+
+    checkpoint: Path | None = None
+    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    out: Path = Path("out/eval")
+    """Output folder for metrics.json and metrics.md."""
+    seeds: str = "1000-1099"
+    """Latent seeds, e.g. 1000-1099 or 3,5,8."""
+    views: int = 5
+    """Views per seed (yaw spread over 360°, pitch within ±15°)."""
+    resolution: int = 256
+    """Render size of the evaluation views."""
+    cache: Path | None = None
+    """Teacher-output cache folder (default $PANOHAIR_CACHE or ~/.cache/panohair)."""
+    device: str = "cpu"
+    """Torch device."""

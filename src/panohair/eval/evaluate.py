@@ -1,0 +1,185 @@
+"""``panohair eval``: the standard metrics of a student on the standard set.
+
+For every seed and view (geometry/cameras.standard_views) the teacher gives I⁺'s hair mask, the
+Gabor map and, for the synthetic teacher, its exact surface and orientation field; the student
+renders the same view, finds its surface by the first sign change and reads its hair label and
+orientation there. Metrics (eval/metrics.py, one definition): hair IoU, L_proj (pooled), L_tan,
+Angle3D and Chamfer (synthetic only). Teacher outputs are cached on disk per (teacher, seed, view
+set, resolution), so repeated evaluations only pay for the student.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from panohair import __version__
+from panohair.config import EvalConfig
+from panohair.devices import resolve_device
+from panohair.errors import InputError, require
+from panohair.eval.metrics import (
+    EvalFigures,
+    angle3d_per_point_deg,
+    chamfer,
+    hair_iou,
+    markdown_table,
+    projection_error_terms,
+    tangential_cosines,
+)
+from panohair.geometry.cameras import standard_views
+from panohair.geometry.projection import project_orientations
+from panohair.io.atomic import atomic_path, ensure_dir, write_text
+from panohair.io.checkpoints import load_checkpoint, load_state_strict
+from panohair.progress import track
+from panohair.render.rays import camera_rays
+from panohair.render.surface import first_sign_change
+from panohair.render.volume import render_rays
+from panohair.student.model import Student
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "student"
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1000-1099' or '3,5,8' or '7' → sorted seeds; InputError on anything else."""
+    seeds: set[int] = set()
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                lo, hi = part.split("-", 1)
+                lo, hi = int(lo), int(hi)
+                if lo > hi:
+                    raise ValueError
+                seeds.update(range(lo, hi + 1))
+            else:
+                seeds.add(int(part))
+    except ValueError:
+        raise InputError(f"seed range {text!r} is malformed; use e.g. 1000-1099 or 3,5,8") from None
+    if not seeds or min(seeds) < 0:
+        raise InputError(f"seed range {text!r} must name non-negative seeds")
+    return sorted(seeds)
+
+
+def load_student(path: Path | None, device) -> tuple[Student, dict]:
+    """A student from a training or exported checkpoint (the shipped one when ``path`` is None)."""
+    path = SHIPPED_CHECKPOINT if path is None else Path(path)
+    if path == SHIPPED_CHECKPOINT and not path.with_suffix(".json").exists():
+        raise InputError("no shipped student checkpoint in this installation yet; pass --checkpoint PATH")
+    tensors, meta = load_checkpoint(path, device=device)
+    if "student" not in meta:
+        raise InputError(f"{path} holds no student configuration")
+    model = Student.from_config_dict(meta["student"]).to(device)
+    load_state_strict(model, tensors, prefix="student.", source=str(path))
+    model.eval()
+    return model, meta
+
+
+def _teacher_views(teacher, seed: int, cams: Tensor, resolution: int, cache: Path | None) -> dict[str, Tensor]:
+    key = hashlib.sha256(json.dumps([teacher.name, seed, cams.tolist(), resolution, __version__]).encode()).hexdigest()[:16]
+    path = None if cache is None else cache / f"{teacher.name}-{seed}-{key}.pt"
+    if path is not None and path.exists():
+        return torch.load(path, weights_only=True)
+    z = torch.randn(1, 512, generator=torch.Generator().manual_seed(seed))
+    with torch.no_grad():
+        r = teacher.render(z.expand(len(cams), -1), cams, resolution, gabor=True)
+    out = {"hair": r.hair_mask[:, 0], "gabor_theta": r.gabor.theta, "gabor_confidence": r.gabor.confidence}
+    if "surface_points" in r.extras:
+        out["surface"] = r.extras["surface_points"][r.extras["hit"]]
+    if path is not None:
+        with atomic_path(path) as tmp:
+            torch.save(out, tmp)
+    return out
+
+
+@torch.no_grad()
+def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int,
+                  samples: tuple[int, int] = (48, 48), chunk: int = 8192) -> dict[str, Tensor]:
+    """Student surface, labels and orientations seen by each camera (V, 25) at resolution².
+
+    Returns hit (V, S²), points (V, S², 3), hair_prob (V, S²), orientation (V, S², 3),
+    normal (V, S², 3); the tri-grid (1, …) is shared by all views.
+    """
+    v = cams.shape[0]
+    tg = trigrid.expand(v, *trigrid.shape[1:]).contiguous()
+    origins, dirs = camera_rays(cams, resolution)
+    out = render_rays(model.field(tg), origins, dirs, n_coarse=samples[0], n_fine=samples[1],
+                      activation=model.sdf2dens, chunk=chunk)
+    t_hit, hit = first_sign_change(out.raw, out.t_samples)
+    pts = origins + t_hit[..., None] * dirs
+    pred = model(tg, pts)
+    _, grad = model.sdf_and_normal(tg, pts)
+    return {"hit": hit, "points": pts, "hair_prob": pred.hair_prob, "orientation": pred.orientation,
+            "normal": grad}
+
+
+def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: int,
+             cache: Path | None = None) -> tuple[EvalFigures, list[dict]]:
+    """The standard metrics over ``seeds`` × ``views``; also per-seed rows."""
+    iou_all, err_sum, err_cnt = [], 0.0, 0
+    tan_sum, tan_cnt, ang_sum, ang_cnt, chamfers, rows = 0.0, 0, 0.0, 0, [], []
+    synthetic = hasattr(teacher, "heads")
+    for seed in track(seeds, "evaluating"):
+        cams = standard_views(seed, views)
+        tv = _teacher_views(teacher, seed, cams, resolution, cache)
+        z = torch.randn(1, 512, generator=torch.Generator().manual_seed(seed))
+        sv = student_views(model, teacher.trigrid(z), cams, resolution)
+        s = resolution
+        pred_mask = (sv["hit"] & (sv["hair_prob"] > 0.5)).reshape(views, s, s)
+        ious, _ = hair_iou(pred_mask.float(), tv["hair"])
+        iou_all.append(ious)
+        theta, weight = project_orientations(sv["points"], sv["orientation"], cams)
+        valid = (sv["hit"] & (weight > 0.05)).reshape(views, s, s)
+        es, ec = projection_error_terms(theta.reshape(views, s, s), tv["gabor_theta"], tv["gabor_confidence"],
+                                        tv["hair"], valid)
+        err_sum, err_cnt = err_sum + float(es.sum()), err_cnt + int(ec.sum())
+        hair_pts = sv["hit"] & (sv["hair_prob"] > 0.5)
+        cos, ok = tangential_cosines(sv["orientation"][hair_pts], sv["normal"][hair_pts])
+        tan_sum, tan_cnt = tan_sum + float(cos[ok].sum()), tan_cnt + int(ok.sum())
+        row = {"seed": seed, "iou": float(ious.mean()), "l_proj": float(es.sum()) / max(int(ec.sum()), 1)}
+        if synthetic:
+            heads = teacher.heads(z)
+            p = sv["points"][hair_pts][None]
+            deg, ok3 = angle3d_per_point_deg(sv["orientation"][hair_pts], heads.orientation(p)[0])
+            ang_sum, ang_cnt = ang_sum + float(deg[ok3].sum()), ang_cnt + int(ok3.sum())
+            ch = chamfer(sv["points"][sv["hit"]], tv["surface"])["chamfer"]
+            chamfers.append(ch)
+            row.update({"chamfer": ch})
+        rows.append(row)
+    figures = EvalFigures(
+        iou=float(torch.cat(iou_all).mean()),
+        l_proj=err_sum / err_cnt if err_cnt else None,
+        l_tan=tan_sum / tan_cnt if tan_cnt else None,
+        angle3d=ang_sum / ang_cnt if ang_cnt else None,
+        chamfer=float(np.mean(chamfers)) if chamfers else None,
+    )
+    return figures, rows
+
+
+def run(cfg: EvalConfig) -> dict:
+    """``panohair eval``: write ``metrics.json`` and ``metrics.md`` to cfg.out."""
+    require(64 <= cfg.resolution <= 1024, f"resolution {cfg.resolution} is out of range [64, 1024]")
+    require(1 <= cfg.views <= 64, f"views {cfg.views} is out of range [1, 64]")
+    seeds = parse_seeds(cfg.seeds)
+    device = resolve_device(cfg.device)
+    model, meta = load_student(cfg.checkpoint, device)
+    from panohair.teachers.synthetic.teacher import SyntheticTeacher
+
+    teacher = SyntheticTeacher(device=device)
+    out = ensure_dir(cfg.out)
+    cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
+    t0 = time.perf_counter()
+    figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache)
+    report = {"command": "eval", "config": {k: str(v) for k, v in asdict(cfg).items()},
+              "checkpoint_step": meta.get("step"), "figures": figures.to_dict(),
+              "seconds": round(time.perf_counter() - t0, 2), "per_seed": rows}
+    write_text(out / "metrics.json", json.dumps(report, indent=2))
+    write_text(out / "metrics.md", markdown_table({"student": figures}) + "\n")
+    print(markdown_table({"student": figures}))
+    return report

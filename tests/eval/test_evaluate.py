@@ -1,0 +1,43 @@
+"""``panohair eval``: reproducible figures for a fixed checkpoint, one-line errors."""
+
+import json
+from dataclasses import replace
+
+import pytest
+
+from panohair.cli import main
+from panohair.config import TrainConfig
+from panohair.errors import InputError
+from panohair.eval.evaluate import parse_seeds
+from panohair.teachers.synthetic.teacher import SyntheticTeacher, SyntheticTeacherConfig
+from panohair.train.trainer import Trainer
+
+
+def test_parse_seeds():
+    assert parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert parse_seeds("3,5,5,8") == [3, 5, 8]
+    for bad in ("", "a-b", "5-3", "-4", "1,,2"):
+        with pytest.raises(InputError, match="seed range"):
+            parse_seeds(bad)
+
+
+def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
+    cfg = TrainConfig(out=tmp_path / "run", steps=2, student_resolution=16, teacher_resolution=64,
+                      coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2)
+    Trainer(cfg, teacher=SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))).run()
+    args = ["eval", "--checkpoint", str(tmp_path / "run" / "checkpoint.safetensors"), "--seeds", "1000",
+            "--views", "2", "--resolution", "64", "--cache", str(tmp_path / "cache")]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert main(args + ["--out", str(tmp_path / "b")]) == 0  # second run reads the teacher cache
+    a = json.loads((tmp_path / "a" / "metrics.json").read_text())["figures"]
+    b = json.loads((tmp_path / "b" / "metrics.json").read_text())["figures"]
+    assert a == b
+    assert 0.0 <= a["iou"] <= 1.0 and a["chamfer"] > 0
+    assert (tmp_path / "a" / "metrics.md").read_text().startswith("| Model")
+
+
+def test_eval_bad_input(tmp_path, capsys):
+    assert main(["eval", "--checkpoint", str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)]) == 2
+    assert main(["eval", "--seeds", "x-y", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(": error: " in line for line in err)
