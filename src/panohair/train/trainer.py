@@ -213,9 +213,12 @@ class Trainer:
         self.history = list(meta.get("history", []))
 
     # ---------------------------------------------------------------- training
-    def train_step(self, batch_step: int | None = None) -> dict[str, float]:
-        """One optimisation step; ``batch_step`` draws that step's batch instead (tests use 0 to
-        repeat one batch)."""
+    def backward(self, batch_step: int | None = None) -> tuple[Tensor, dict[str, Tensor], dict]:
+        """Loss and gradients of one step (all-reduced to their mean under torchrun).
+
+        ``batch_step`` draws that step's batch instead of the current one (tests use it to repeat
+        one batch). Returns (loss, terms, info); the gradients are left in the parameters.
+        """
         cfg = self.cfg
         g = step_generator(cfg.seed, self.rank, self.step if batch_step is None else batch_step)
         z = torch.randn(cfg.latents_per_step, 512, generator=g).to(self.device)
@@ -228,13 +231,21 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.world > 1:
+            # Averaging by hand (rather than DistributedDataParallel's hooks) keeps the double
+            # backward through the SDF gradient (L_tan, eikonal) out of DDP's bucketing.
             for p in self.model.parameters():
-                if p.grad is not None:
-                    dist.all_reduce(p.grad)
-                    p.grad /= self.world
+                if p.grad is None:
+                    p.grad = torch.zeros_like(p)
+                dist.all_reduce(p.grad)
+                p.grad /= self.world
+        return loss.detach(), terms, info
+
+    def train_step(self, batch_step: int | None = None) -> dict[str, float]:
+        """One optimisation step; returns the logged scalars."""
+        loss, terms, info = self.backward(batch_step)
         self.optimizer.step()
         self.step += 1
-        row = {"step": self.step, "loss": float(loss.detach())}
+        row = {"step": self.step, "loss": float(loss)}
         row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
         row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
         row.update({"beta": info["beta"], "hit_share": info["hit_share"]})
