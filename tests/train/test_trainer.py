@@ -39,6 +39,7 @@ def test_resume_gives_the_same_losses_as_an_uninterrupted_run(tmp_path):
     for name, p in straight.model.state_dict().items():
         assert torch.equal(p, resumed.model.state_dict()[name]), name
     assert (tmp_path / "b" / "losses.csv").exists()
+    assert (tmp_path / "b" / "loss_curve.png").stat().st_size > 1000
     assert any((tmp_path / "a" / "tensorboard").glob("events.out.tfevents.*"))
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import time
 from dataclasses import asdict
@@ -34,7 +35,7 @@ from panohair.devices import resolve_device
 from panohair.errors import InputError, require
 from panohair.geometry.cameras import sample_overlapping_views
 from panohair.geometry.projection import resample_orientation
-from panohair.io.atomic import ensure_dir
+from panohair.io.atomic import atomic_path, ensure_dir
 from panohair.io.checkpoints import (
     load_checkpoint,
     load_state_strict,
@@ -42,6 +43,7 @@ from panohair.io.checkpoints import (
     optimizer_state_to_tensors,
     save_checkpoint,
 )
+from panohair.io.plots import line_plot
 from panohair.progress import progress_bar
 from panohair.render.rays import camera_rays
 from panohair.render.surface import first_sign_change
@@ -286,11 +288,14 @@ class Trainer:
         if not self.history:
             return
         keys = sorted({k for row in self.history for k in row}, key=lambda k: (k != "step", k))
-        path = self.out / "losses.csv"
-        with open(path, "w", newline="") as f:
+        with atomic_path(self.out / "losses.csv") as tmp, open(tmp, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=keys)
             w.writeheader()
             w.writerows(self.history)
+        steps = [row["step"] for row in self.history]
+        curves = {k: (steps, [row.get(k, math.nan) for row in self.history])
+                  for k in keys if k == "loss" or k.startswith("loss/")}
+        line_plot(self.out / "loss_curve.png", curves, title=f"training loss (weighted terms), {self.out}")
 
 
 def run(cfg: TrainConfig) -> None:
