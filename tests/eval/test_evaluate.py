@@ -1,7 +1,6 @@
 """``panohair eval``: reproducible figures for a fixed checkpoint, one-line errors."""
 
 import json
-from dataclasses import replace
 
 import pytest
 

@@ -43,6 +43,7 @@ from panohair.render.rays import camera_rays
 from panohair.render.surface import first_sign_change
 from panohair.render.volume import render_rays
 from panohair.student.model import Student
+from panohair.teachers.synthetic.params import latent_from_seed
 
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "student"
 
@@ -86,7 +87,7 @@ def _teacher_views(teacher, seed: int, cams: Tensor, resolution: int, cache: Pat
     path = None if cache is None else cache / f"{teacher.name}-{seed}-{key}.pt"
     if path is not None and path.exists():
         return torch.load(path, weights_only=True)
-    z = torch.randn(1, 512, generator=torch.Generator().manual_seed(seed))
+    z = latent_from_seed(seed)
     with torch.no_grad():
         r = teacher.render(z.expand(len(cams), -1), cams, resolution, gabor=True)
     out = {"hair": r.hair_mask[:, 0], "gabor_theta": r.gabor.theta, "gabor_confidence": r.gabor.confidence}
@@ -128,7 +129,7 @@ def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: 
     for seed in track(seeds, "evaluating"):
         cams = standard_views(seed, views)
         tv = _teacher_views(teacher, seed, cams, resolution, cache)
-        z = torch.randn(1, 512, generator=torch.Generator().manual_seed(seed))
+        z = latent_from_seed(seed)
         sv = student_views(model, teacher.trigrid(z), cams, resolution)
         s = resolution
         pred_mask = (sv["hit"] & (sv["hair_prob"] > 0.5)).reshape(views, s, s)

@@ -11,7 +11,6 @@ projected true orientations.
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict
 

@@ -6,7 +6,6 @@ import json
 import time
 from dataclasses import asdict
 
-import torch
 
 from panohair.config import TeacherRenderConfig
 from panohair.devices import resolve_device

@@ -38,7 +38,6 @@ depth encoding is exact only for |w| ≤ ⅓ (the heads are built to fit; the ne
 
 from __future__ import annotations
 
-import math
 from collections import OrderedDict
 from dataclasses import dataclass
 
