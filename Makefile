@@ -30,8 +30,11 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"
 
+# Quick versions of the benchmarks (minutes); the README gives the full-size commands.
 bench: $(STAMP)
-	for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	$(PY) benchmarks/gabor.py
+	$(PY) benchmarks/teacher_fidelity.py --seeds 1000-1002 --views 2
+	$(PY) benchmarks/train_speed.py --steps 3
 
 clean-venv:
 	rm -rf $(VENV)
