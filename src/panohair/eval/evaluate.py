@@ -40,8 +40,8 @@ from panohair.io.atomic import atomic_path, ensure_dir, write_text
 from panohair.io.checkpoints import load_checkpoint, load_state_strict
 from panohair.progress import track
 from panohair.render.rays import camera_rays
-from panohair.render.surface import first_sign_change
-from panohair.render.volume import render_rays
+from panohair.render.surface import find_surface
+from panohair.render.volume import stratified_depths
 from panohair.student.model import Student
 from panohair.teachers.synthetic.params import latent_from_seed
 
@@ -100,20 +100,26 @@ def _teacher_views(teacher, seed: int, cams: Tensor, resolution: int, cache: Pat
 
 
 @torch.no_grad()
-def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int,
-                  samples: tuple[int, int] = (48, 48), chunk: int = 8192) -> dict[str, Tensor]:
+def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int, samples: int = 64,
+                  refine_steps: int = 4, chunk: int = 16384) -> dict[str, Tensor]:
     """Student surface, labels and orientations seen by each camera (V, 25) at resolution².
 
-    Returns hit (V, S²), points (V, S², 3), hair_prob (V, S²), orientation (V, S², 3),
-    normal (V, S², 3); the tri-grid (1, …) is shared by all views.
+    The surface is the first sign change of the student's SDF over ``samples`` evenly spaced
+    depths in PanoHead's ray range, refined by ``refine_steps`` false-position steps
+    (render/surface.find_surface) — only the SDF head runs along the rays, which is what makes this
+    several times cheaper than a volume render. Returns hit (V, S²), points (V, S², 3),
+    hair_prob (V, S²), orientation (V, S², 3), normal (V, S², 3); the tri-grid (1, …) is shared.
     """
     v = cams.shape[0]
     tg = trigrid.expand(v, *trigrid.shape[1:]).contiguous()
     origins, dirs = camera_rays(cams, resolution)
-    out = render_rays(model.field(tg), origins, dirs, n_coarse=samples[0], n_fine=samples[1],
-                      activation=model.sdf2dens, chunk=chunk)
-    t_hit, hit = first_sign_change(out.raw, out.t_samples)
-    pts = origins + t_hit[..., None] * dirs
+    hits, points = [], []
+    for o, d in zip(origins.split(chunk, 1), dirs.split(chunk, 1)):
+        t = stratified_depths(2.25, 3.3, samples, o.shape[:2], None, o.device, o.dtype)
+        surf = find_surface(lambda p: model.sdf(tg, p), o, d, t, refine_steps=refine_steps)
+        hits.append(surf.hit)
+        points.append(surf.points)
+    hit, pts = torch.cat(hits, 1), torch.cat(points, 1)
     pred = model(tg, pts)
     _, grad = model.sdf_and_normal(tg, pts)
     return {"hit": hit, "points": pts, "hair_prob": pred.hair_prob, "orientation": pred.orientation,
