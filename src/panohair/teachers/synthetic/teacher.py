@@ -168,7 +168,6 @@ class SyntheticTeacher:
                 far: float) -> tuple[Tensor, Tensor]:
         """Exact crossing depth (N, R) and success mask of rays bracketed near ``t_hit`` (N, R)."""
         cfg = self.config
-        hit = torch.ones_like(t_hit, dtype=torch.bool)
         # Secant iterations on the exact SDF from the grid's estimate, then one differentiable
         # Newton step with the (detached) slope: dt/dz = -(∂s/∂z)/(∂s/∂t), the implicit derivative.
         # An entering crossing has ∂s/∂t < 0; the slope is kept below -0.05 so that grazing rays
@@ -194,7 +193,8 @@ class SyntheticTeacher:
             t1, s1, slope = secant(t1, sdf_at(t1), torch.full_like(t1, -1.0), sdf_at, 6)
             # A grid bracket that was a near miss (a ray grazing a thin gap, where the trilinear
             # grid underestimates the SDF) has no crossing there: sphere-trace on to the next one.
-            stuck = hit & (s1 > 1e-4)
+            stuck = s1 > 1e-4
+            hit = torch.ones_like(stuck)
             if stuck.any():
                 idx = stuck.nonzero(as_tuple=True)
                 o_s, d_s = origins[idx][None], dirs[idx][None]

@@ -1,0 +1,472 @@
+"""SDF grids for marching cubes: a dense reference path and a sparse coarse-to-fine path.
+
+Both return an (R, R, R) float32 array indexed [x, y, z] with ``grid[i, j, k]`` the SDF at
+``(x_i, y_j, z_k)``, ``x_i = grid_axis(R, bound)[i]`` (the layout
+:func:`panohair.extract.mesh.marching_cubes` expects). ``sdf_fn`` maps points (1, M, 3) float32
+(world coordinates, on ``device``) to SDF values (1, M), negative inside; it is called under
+``torch.no_grad()`` on chunks of at most ``chunk`` points, so memory stays bounded whatever R.
+
+Sparse path (:func:`sparse_sdf_grid`)
+------------------------------------
+A hierarchy of lattices with strides S, S/2, …, 1 fine voxels (S a power of two chosen from
+``coarse``; at R = 512 the default gives 33³ → 65³ → 129³ → 257³ → 513³ lattices). The coarse
+lattice is evaluated everywhere. At each level a cell of stride s is *flagged* when
+
+    its 8 corner values change sign (min ≤ 0 ≤ max), or
+    min over corners |s(c)| < margin · (cell diagonal = s · h · √3),
+
+and only flagged cells are split into 8 children, whose 19 new lattice nodes are evaluated.
+Unflagged cells are filled, on every fine voxel inside them, by trilinear interpolation of their
+8 corners with the magnitude clamped to at least one voxel h (their corners share one sign, so the
+fill keeps it and marching cubes sees no surface there). At the last level, the 27 fine nodes of
+every flagged stride-2 cell are exact SDF values.
+
+Assumption (the refinement rule's guarantee). If the zero level set meets a cell at p, the
+nearest corner c* is within half a diagonal of p, so for an SDF with Lipschitz constant L,
+|s(c*)| ≤ L · diag / 2. Hence the rule never misses a surface crossing a cell when
+L ≤ 2 · margin (default margin = 1: any SDF with |∇s| ≤ 2, which covers true distance fields,
+smooth-min unions and trained students with an eikonal loss, with a factor 2 to spare). Under it,
+every fine cell that the surface crosses has all 8 corners evaluated exactly and every other fine
+voxel keeps the sign of the true SDF, so marching cubes gives the same triangles as on the dense
+grid. A steeper field (L > 2·margin) is still refined wherever the coarse corners change sign,
+which catches all but features thinner than a coarse cell that no coarse node sees; raise
+``margin`` for such fields.
+
+The lattices cover indices 0 … P − 1 with P = S·⌈(R − 1)/S⌉ + 1 ≥ R; nodes past R − 1 (at most
+S − 1 layers just outside +bound) are evaluated when a level needs them but never written out.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from panohair.errors import InputError
+from panohair.extract.mesh import grid_axis, marching_cubes
+
+__all__ = [
+    "GridSpec",
+    "CountingSDF",
+    "dense_sdf_grid",
+    "sparse_sdf_grid",
+    "mesh_topology",
+    "surface_agreement",
+]
+
+SDFFn = Callable[[Tensor], Tensor]
+Progress = Callable[[int, int], None]
+
+MIN_RESOLUTION, MAX_RESOLUTION = 32, 1024
+
+
+@dataclass
+class GridSpec:
+    """A cube grid of ``resolution``³ points spanning [-bound, bound]³ (both ends included).
+
+    resolution: points per axis, in [32, 1024] (default 512, the paper's). bound: half extent in
+    world units (default 0.75, the paper's extraction cube). Bad values raise InputError.
+    """
+
+    resolution: int = 512
+    bound: float = 0.75
+
+    def __post_init__(self) -> None:
+        r = self.resolution
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)):
+            raise InputError(f"resolution must be an integer, got {r!r}")
+        if not MIN_RESOLUTION <= r <= MAX_RESOLUTION:
+            raise InputError(f"resolution {r} is out of range [{MIN_RESOLUTION}, {MAX_RESOLUTION}]")
+        self.resolution = int(r)
+        try:
+            b = float(self.bound)
+        except (TypeError, ValueError):
+            raise InputError(f"bound must be a number, got {self.bound!r}") from None
+        if not (math.isfinite(b) and b > 0):
+            raise InputError(f"bound {self.bound} must be a positive finite number")
+        self.bound = b
+
+    @property
+    def spacing(self) -> float:
+        """Voxel size h = 2·bound / (resolution − 1) in world units."""
+        return 2.0 * self.bound / (self.resolution - 1)
+
+    def axis(self) -> np.ndarray:
+        """(R,) float64 sample coordinates of one axis (:func:`grid_axis`)."""
+        return grid_axis(self.resolution, self.bound)
+
+
+class CountingSDF:
+    """Wraps an ``sdf_fn`` and counts the points it is asked for.
+
+    ``evaluations``: total points (sum of M); ``calls``: number of calls; ``max_batch``: the
+    largest M seen. Calling it forwards points (1, M, 3) to the wrapped function unchanged.
+    """
+
+    def __init__(self, sdf_fn: SDFFn):
+        self.sdf_fn = sdf_fn
+        self.evaluations = 0
+        self.calls = 0
+        self.max_batch = 0
+
+    def __call__(self, points: Tensor) -> Tensor:
+        m = int(points.shape[-2])
+        self.evaluations += m
+        self.calls += 1
+        self.max_batch = max(self.max_batch, m)
+        return self.sdf_fn(points)
+
+
+# ------------------------------------------------------------------------------------------------
+# Evaluation of lattice nodes, chunked, from flat indices
+# ------------------------------------------------------------------------------------------------
+
+
+def _axis_table(spec: GridSpec, length: int, device: torch.device) -> Tensor:
+    """(length,) float32 coordinates of fine indices 0 … length − 1 on ``device``: exactly
+    ``grid_axis`` for the first R, continuing with the same spacing beyond +bound."""
+    r = spec.resolution
+    ax = np.empty(length, np.float64)
+    ax[:r] = spec.axis()
+    if length > r:
+        ax[r:] = -spec.bound + np.arange(r, length) * spec.spacing
+    return torch.as_tensor(ax, dtype=torch.float32, device=device)
+
+
+def _check_chunk(chunk: int) -> int:
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise InputError(f"chunk must be a positive integer, got {chunk!r}")
+    return int(chunk)
+
+
+def _call(sdf_fn: SDFFn, points: Tensor) -> np.ndarray:
+    """sdf_fn on points (1, M, 3) → (M,) float32 numpy."""
+    s = sdf_fn(points)
+    m = points.shape[1]
+    if not isinstance(s, Tensor) or tuple(s.shape) != (1, m):
+        shape = tuple(s.shape) if isinstance(s, Tensor) else type(s).__name__
+        raise ValueError(f"sdf_fn must map points (1, M, 3) to (1, M); got {shape} for M={m}")
+    return s.detach().reshape(m).to(device="cpu", dtype=torch.float32).numpy()
+
+
+def _eval_flat(sdf_fn: SDFFn, flat: Tensor, base: int, axis: Tensor) -> np.ndarray:
+    """SDF at the lattice nodes whose flat C-order indices over a base³ lattice are ``flat``
+    (M,) int64 (on axis.device), with axis (base,) the node coordinates. Returns (M,) float32."""
+    i = torch.div(flat, base * base, rounding_mode="floor")
+    rem = flat - i * (base * base)
+    j = torch.div(rem, base, rounding_mode="floor")
+    k = rem - j * base
+    pts = torch.stack([axis[i], axis[j], axis[k]], dim=-1)[None]  # (1, M, 3)
+    return _call(sdf_fn, pts)
+
+
+def _eval_lattice(sdf_fn: SDFFn, axis: Tensor, chunk: int, progress: Optional[Progress] = None) -> np.ndarray:
+    """Every node of the n³ lattice with per-axis coordinates axis (n,): (n, n, n) float32."""
+    n = int(axis.shape[0])
+    total = n**3
+    out = np.empty(total, np.float32)
+    for start in range(0, total, chunk):
+        stop = min(start + chunk, total)
+        flat = torch.arange(start, stop, dtype=torch.int64, device=axis.device)
+        out[start:stop] = _eval_flat(sdf_fn, flat, n, axis)
+        if progress is not None:
+            progress(stop, total)
+    return out.reshape(n, n, n)
+
+
+def _eval_keys(sdf_fn: SDFFn, keys: np.ndarray, base: int, axis: Tensor, chunk: int) -> np.ndarray:
+    """SDF at fine nodes with flat indices ``keys`` (M,) int64 over the base³ padded lattice."""
+    out = np.empty(len(keys), np.float32)
+    for start in range(0, len(keys), chunk):
+        stop = min(start + chunk, len(keys))
+        flat = torch.from_numpy(keys[start:stop]).to(axis.device)
+        out[start:stop] = _eval_flat(sdf_fn, flat, base, axis)
+    return out
+
+
+def _resolve_device(device) -> torch.device:
+    return torch.device("cpu") if device is None else torch.device(device)
+
+
+# ------------------------------------------------------------------------------------------------
+# Dense reference
+# ------------------------------------------------------------------------------------------------
+
+
+def dense_sdf_grid(
+    sdf_fn: SDFFn,
+    spec: GridSpec | None = None,
+    device=None,
+    chunk: int = 2**20,
+    progress: Optional[Progress] = None,
+    stats: Optional[dict] = None,
+) -> np.ndarray:
+    """The SDF on every point of the grid (the reference path).
+
+    sdf_fn: points (1, M, 3) float32 on ``device`` → (1, M); called with M ≤ ``chunk`` (the
+    chunk's coordinates are built from flat indices, so at most ``chunk`` points exist at once).
+    spec: the grid (default GridSpec(): 512³ over [-0.75, 0.75]³). device: where points are
+    made (default CPU; pass the model's device). progress: called as progress(done, R³) after
+    each chunk. stats: if a dict is given, it receives evaluations (= R³), dense_equivalent,
+    ratio (= 1) and seconds.
+    Returns (R, R, R) float32 indexed [x, y, z].
+    """
+    spec = GridSpec() if spec is None else spec
+    chunk = _check_chunk(chunk)
+    dev = _resolve_device(device)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        axis = _axis_table(spec, spec.resolution, dev)
+        grid = _eval_lattice(sdf_fn, axis, chunk, progress)
+    if stats is not None:
+        n = spec.resolution**3
+        stats.update(evaluations=n, dense_equivalent=n, ratio=1.0, seconds=time.perf_counter() - t0)
+    return grid
+
+
+# ------------------------------------------------------------------------------------------------
+# Sparse coarse-to-fine
+# ------------------------------------------------------------------------------------------------
+
+# Offsets, in units of the child stride, of the 27 nodes of a cell split in 8 (C order over a,b,d).
+_OFF27 = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(27, 3).astype(np.int64)
+# Corner offsets of a unit cell (C order), also the 8 children's positions inside their parent.
+_OFF8 = np.stack(np.meshgrid(*[np.arange(2)] * 3, indexing="ij"), -1).reshape(8, 3).astype(np.int64)
+# _CHILD[c, k]: index into the 27 nodes of corner k of child c.
+_CHILD = np.array([[int(np.dot(c + k, (9, 3, 1))) for k in _OFF8] for c in _OFF8], np.int64)
+
+
+def _flag(corners: np.ndarray, threshold: float) -> np.ndarray:
+    """Cells that may hold the zero level set. corners (..., 8) → (...) bool: a sign change
+    (min ≤ 0 ≤ max), min |corner| < threshold, or a non-finite corner."""
+    mn, mx = corners.min(-1), corners.max(-1)
+    near = np.abs(corners).min(-1) < threshold
+    return ((mn <= 0) & (mx >= 0)) | near | ~np.isfinite(corners).all(-1)
+
+
+def _clamp_away(v: np.ndarray, h: float) -> np.ndarray:
+    """v with |v| ≥ h, sign kept (v ≥ 0 counts as outside), in place."""
+    neg = v < 0
+    np.maximum(v, h, out=v, where=~neg)
+    np.minimum(v, -h, out=v, where=neg)
+    return v
+
+
+def _choose_stride(resolution: int, coarse: int) -> int:
+    """Power-of-two coarse stride S with (R − 1)/S ≤ coarse cells per axis (S ≥ 1)."""
+    cells = (resolution - 1) / max(int(coarse), 1)
+    return 1 if cells <= 1 else 2 ** int(math.ceil(math.log2(cells) - 1e-9))
+
+
+def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float, slab: int = 8) -> None:
+    """Write into out (R, R, R) the trilinear upsampling of the coarse lattice (n, n, n), node
+    a·stride ↦ fine index, clamped to |v| ≥ h. Separable, in x-slabs (bounded temporaries)."""
+    r, n = out.shape[0], coarse.shape[0]
+    i = np.arange(r)
+    k = np.minimum(i // stride, n - 2)
+    t = ((i - k * stride) / stride).astype(np.float32)
+    # Along z then y: (n, n, R) then (n, R, R).
+    cz = coarse[:, :, k] * (1 - t) + coarse[:, :, k + 1] * t
+    cy = cz[:, k, :] * (1 - t)[None, :, None] + cz[:, k + 1, :] * t[None, :, None]
+    del cz
+    for x0 in range(0, r, slab):
+        x1 = min(x0 + slab, r)
+        kk, tt = k[x0:x1], t[x0:x1, None, None]
+        block = cy[kk] * (1 - tt) + cy[kk + 1] * tt
+        out[x0:x1] = _clamp_away(block, h)
+
+
+def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
+    """out[ijk] = values for fine indices ijk (M, 3) inside the grid (others dropped)."""
+    r = out.shape[0]
+    inside = (ijk < r).all(-1)
+    ijk, values = ijk[inside], values[inside]
+    out[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = values
+
+
+def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: int, h: float,
+                block: int = 4096) -> None:
+    """Trilinear fill of unrefined cells: mins (K, 3) fine index of each cell's min corner,
+    corners (K, 8) their corner values (C order), stride the cell size in voxels."""
+    w1 = np.arange(stride + 1, dtype=np.float32) / stride
+    w = np.stack([1 - w1, w1], -1)  # (stride+1, 2)
+    weights = np.einsum("ap,bq,cr->abcpqr", w, w, w).reshape((stride + 1) ** 3, 8)
+    local = np.stack(np.meshgrid(*[np.arange(stride + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    for a in range(0, len(mins), block):
+        vals = corners[a:a + block] @ weights.T  # (k, (stride+1)³)
+        ijk = mins[a:a + block, None, :] + local[None]
+        _write(out, ijk.reshape(-1, 3), _clamp_away(vals.reshape(-1), h))
+
+
+def sparse_sdf_grid(
+    sdf_fn: SDFFn,
+    spec: GridSpec | None = None,
+    coarse: int = 32,
+    margin: float = 1.0,
+    device=None,
+    chunk: int = 2**20,
+    progress: Optional[Progress] = None,
+) -> tuple[np.ndarray, dict]:
+    """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring).
+
+    sdf_fn, spec, device, chunk: as in :func:`dense_sdf_grid`. coarse: cells per axis of the
+    coarsest lattice, at most (the stride is the smallest power of two S with (R − 1)/S ≤ coarse;
+    S = 1 evaluates everything). margin: refine cells whose smallest corner |s| is below
+    margin × their diagonal; exact (same surface as dense) for SDFs with Lipschitz constant
+    ≤ 2·margin; cells whose corners change sign are always refined. progress: called as
+    progress(levels done, levels in all) after each level.
+
+    Returns (grid, stats): grid (R, R, R) float32 indexed [x, y, z], exact on every fine cell
+    the surface crosses, elsewhere sign-correct with |value| ≥ one voxel; stats a dict with
+    evaluations (sdf_fn points), dense_equivalent (R³), ratio (dense/evaluations), seconds
+    (total), seconds_per_level (list) and levels (per level: stride, lattice, evaluations,
+    cells_refined, seconds).
+    """
+    spec = GridSpec() if spec is None else spec
+    chunk = _check_chunk(chunk)
+    if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin >= 0):
+        raise InputError(f"margin must be a non-negative number, got {margin!r}")
+    if isinstance(coarse, bool) or not isinstance(coarse, (int, np.integer)) or coarse < 1:
+        raise InputError(f"coarse must be a positive integer, got {coarse!r}")
+    dev = _resolve_device(device)
+    r, h = spec.resolution, spec.spacing
+    stride = _choose_stride(r, coarse)
+    n = -(-(r - 1) // stride) + 1  # coarse nodes per axis
+    p = (n - 1) * stride + 1  # padded fine lattice, ≥ R
+    n_levels = int(round(math.log2(stride))) + 1
+    levels: list[dict] = []
+    t_all = time.perf_counter()
+
+    out = np.empty((r, r, r), np.float32)
+    with torch.no_grad():
+        axis = _axis_table(spec, p, dev)
+
+        # Level 0: the whole coarse lattice.
+        t0 = time.perf_counter()
+        cvals = _eval_lattice(sdf_fn, axis[::stride].contiguous(), chunk)
+        evaluations = n**3
+        if stride == 1:
+            out[...] = cvals[:r, :r, :r]
+            cells = np.zeros((0, 3), np.int64)
+        else:
+            corners = np.stack([cvals[a:n - 1 + a, b:n - 1 + b, c:n - 1 + c] for a, b, c in _OFF8], -1)
+            flagged = _flag(corners, margin * stride * h * math.sqrt(3.0))
+            cells = np.argwhere(flagged).astype(np.int64) * stride  # (K, 3) fine min corners
+            _fill_coarse(out, cvals, stride, h)
+        lattice = np.stack(np.meshgrid(*[np.arange(n, dtype=np.int64) * stride] * 3, indexing="ij"), -1)
+        prev_keys = ((lattice[..., 0] * p + lattice[..., 1]) * p + lattice[..., 2]).reshape(-1)
+        prev_vals = cvals.reshape(-1)
+        del lattice
+        levels.append(dict(stride=stride, lattice=n, evaluations=n**3, cells_refined=len(cells),
+                           seconds=time.perf_counter() - t0))
+        if progress is not None:
+            progress(1, n_levels)
+
+        # Levels 1 …: split the refined cells of stride s into children of stride c = s/2.
+        s = stride
+        while s >= 2:
+            c = s // 2
+            t0 = time.perf_counter()
+            k = len(cells)
+            new = 0
+            if k:
+                nodes = cells[:, None, :] + c * _OFF27[None]  # (K, 27, 3)
+                keys = ((nodes[..., 0] * p + nodes[..., 1]) * p + nodes[..., 2]).reshape(-1)
+                del nodes
+                ukeys, inv = np.unique(keys, return_inverse=True)
+                del keys
+                ui = np.stack([ukeys // (p * p), (ukeys // p) % p, ukeys % p], -1)
+                known = (ui % s == 0).all(-1)  # on the parent lattice: corners of parent cells
+                uvals = np.empty(len(ukeys), np.float32)
+                pos = np.searchsorted(prev_keys, ukeys[known])
+                if not np.array_equal(prev_keys[np.minimum(pos, len(prev_keys) - 1)], ukeys[known]):
+                    raise AssertionError("sparse_sdf_grid: a parent corner is missing (internal error)")
+                uvals[known] = prev_vals[pos]
+                new = int((~known).sum())
+                uvals[~known] = _eval_keys(sdf_fn, ukeys[~known], p, axis, chunk)
+                evaluations += new
+                if c == 1:
+                    # Last level: every node of every refined stride-2 cell is exact.
+                    _write(out, ui, uvals)
+                    cells = np.zeros((0, 3), np.int64)
+                else:
+                    v27 = uvals[inv.reshape(k, 27)]
+                    ccorners = v27[:, _CHILD]  # (K, 8 children, 8 corners)
+                    cmins = cells[:, None, :] + c * _OFF8[None]  # (K, 8, 3)
+                    cflag = _flag(ccorners, margin * c * h * math.sqrt(3.0))
+                    _fill_cells(out, cmins[~cflag], ccorners[~cflag], c, h)
+                    cells = cmins[cflag]
+                    prev_keys, prev_vals = ukeys, uvals
+            levels.append(dict(stride=c, lattice=(n - 1) * (stride // c) + 1, evaluations=new,
+                               cells_refined=len(cells), seconds=time.perf_counter() - t0))
+            if progress is not None:
+                progress(len(levels), n_levels)
+            s = c
+
+    dense = r**3
+    stats = dict(
+        evaluations=int(evaluations),
+        dense_equivalent=dense,
+        ratio=dense / max(int(evaluations), 1),
+        seconds=time.perf_counter() - t_all,
+        seconds_per_level=[lv["seconds"] for lv in levels],
+        levels=levels,
+    )
+    return out, stats
+
+
+# ------------------------------------------------------------------------------------------------
+# Comparing the surfaces of two grids
+# ------------------------------------------------------------------------------------------------
+
+
+def mesh_topology(faces: np.ndarray, n_vertices: int | None = None) -> tuple[int, int]:
+    """(Euler characteristic V − E + F, connected components) of a triangle mesh.
+
+    faces: (F, 3) int; only vertices used by faces count. Components are connected through
+    shared vertices.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(faces) == 0:
+        return 0, 0
+    faces = np.asarray(faces, np.int64)
+    used, f = np.unique(faces, return_inverse=True)
+    f = f.reshape(-1, 3)
+    v = len(used)
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    e = len(np.unique(edges[:, 0] * v + edges[:, 1]))
+    adj = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(v, v))
+    comps, _ = connected_components(adj, directed=False)
+    return int(v - e + len(f)), int(comps)
+
+
+def surface_agreement(grid_a: np.ndarray, grid_b: np.ndarray, bound: float, level: float = 0.0) -> dict:
+    """Marching-cubes surfaces of two (R, R, R) grids compared.
+
+    Returns max_vertex_distance (voxels; the larger of the two one-sided nearest-vertex maxima),
+    euler_a, euler_b, components_a, components_b, vertices_a, vertices_b and same_topology
+    (equal Euler characteristic and component count).
+    """
+    from scipy.spatial import cKDTree
+
+    r = grid_a.shape[0]
+    voxel = 2.0 * bound / (r - 1)
+    va, fa = marching_cubes(grid_a, bound, level)
+    vb, fb = marching_cubes(grid_b, bound, level)
+    if len(va) and len(vb):
+        d_ab = cKDTree(vb).query(va)[0].max()
+        d_ba = cKDTree(va).query(vb)[0].max()
+        dist = float(max(d_ab, d_ba)) / voxel
+    else:
+        dist = 0.0 if len(va) == len(vb) else math.inf
+    ea, ca = mesh_topology(fa)
+    eb, cb = mesh_topology(fb)
+    return dict(max_vertex_distance=dist, euler_a=ea, euler_b=eb, components_a=ca, components_b=cb,
+                vertices_a=len(va), vertices_b=len(vb), same_topology=(ea == eb and ca == cb))
