@@ -40,8 +40,8 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Optional
 
 import numpy as np
 import torch
@@ -51,11 +51,11 @@ from panohair.errors import InputError
 from panohair.extract.mesh import grid_axis, marching_cubes
 
 __all__ = [
-    "GridSpec",
     "CountingSDF",
+    "GridSpec",
     "dense_sdf_grid",
-    "sparse_sdf_grid",
     "mesh_topology",
+    "sparse_sdf_grid",
     "surface_agreement",
 ]
 
@@ -165,7 +165,7 @@ def _eval_flat(sdf_fn: SDFFn, flat: Tensor, base: int, axis: Tensor) -> np.ndarr
     return _call(sdf_fn, pts)
 
 
-def _eval_lattice(sdf_fn: SDFFn, axis: Tensor, chunk: int, progress: Optional[Progress] = None) -> np.ndarray:
+def _eval_lattice(sdf_fn: SDFFn, axis: Tensor, chunk: int, progress: Progress | None = None) -> np.ndarray:
     """Every node of the n³ lattice with per-axis coordinates axis (n,): (n, n, n) float32."""
     n = int(axis.shape[0])
     total = n**3
@@ -203,8 +203,8 @@ def dense_sdf_grid(
     spec: GridSpec | None = None,
     device=None,
     chunk: int = 2**20,
-    progress: Optional[Progress] = None,
-    stats: Optional[dict] = None,
+    progress: Progress | None = None,
+    stats: dict | None = None,
 ) -> np.ndarray:
     """The SDF on every point of the grid (the reference path).
 
@@ -250,35 +250,36 @@ def _flag(corners: np.ndarray, threshold: float) -> np.ndarray:
 
 
 def _clamp_away(v: np.ndarray, h: float) -> np.ndarray:
-    """v with |v| ≥ h, sign kept (v ≥ 0 counts as outside), in place."""
-    neg = v < 0
-    np.maximum(v, h, out=v, where=~neg)
-    np.minimum(v, -h, out=v, where=neg)
+    """v with |v| ≥ h and its sign kept, in place. (Only fills of cells whose corners share one
+    strict sign keep their values, and their trilinear fill never produces a signed zero.)"""
+    a = np.abs(v)
+    np.maximum(a, h, out=a)
+    np.copysign(a, v, out=v)
     return v
 
 
 def _choose_stride(resolution: int, coarse: int) -> int:
     """Power-of-two coarse stride S with (R − 1)/S ≤ coarse cells per axis (S ≥ 1)."""
     cells = (resolution - 1) / max(int(coarse), 1)
-    return 1 if cells <= 1 else 2 ** int(math.ceil(math.log2(cells) - 1e-9))
+    return 1 if cells <= 1 else 2 ** math.ceil(math.log2(cells) - 1e-9)
 
 
-def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float, slab: int = 8) -> None:
+def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float) -> None:
     """Write into out (R, R, R) the trilinear upsampling of the coarse lattice (n, n, n), node
-    a·stride ↦ fine index, clamped to |v| ≥ h. Separable, in x-slabs (bounded temporaries)."""
+    a·stride ↦ fine index, clamped to |v| ≥ h. Separable (z, then y, then one x row at a time),
+    so temporaries stay at (n, R, R)."""
     r, n = out.shape[0], coarse.shape[0]
     i = np.arange(r)
     k = np.minimum(i // stride, n - 2)
     t = ((i - k * stride) / stride).astype(np.float32)
-    # Along z then y: (n, n, R) then (n, R, R).
-    cz = coarse[:, :, k] * (1 - t) + coarse[:, :, k + 1] * t
-    cy = cz[:, k, :] * (1 - t)[None, :, None] + cz[:, k + 1, :] * t[None, :, None]
+    cz = coarse[:, :, k] * (1 - t) + coarse[:, :, k + 1] * t  # (n, n, R)
+    cy = cz[:, k, :] * (1 - t)[None, :, None] + cz[:, k + 1, :] * t[None, :, None]  # (n, R, R)
     del cz
-    for x0 in range(0, r, slab):
-        x1 = min(x0 + slab, r)
-        kk, tt = k[x0:x1], t[x0:x1, None, None]
-        block = cy[kk] * (1 - tt) + cy[kk + 1] * tt
-        out[x0:x1] = _clamp_away(block, h)
+    cyt, o = torch.from_numpy(np.ascontiguousarray(cy, np.float32)), torch.from_numpy(out)
+    for x in range(r):
+        row = o[x]
+        torch.lerp(cyt[k[x]], cyt[k[x] + 1], float(t[x]), out=row)
+        torch.copysign(row.abs().clamp_min_(h), row, out=row)
 
 
 def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
@@ -290,15 +291,24 @@ def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
 
 
 def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: int, h: float,
-                block: int = 4096) -> None:
+                nodes_per_block: int = 2**18) -> None:
     """Trilinear fill of unrefined cells: mins (K, 3) fine index of each cell's min corner,
     corners (K, 8) their corner values (C order), stride the cell size in voxels."""
     w1 = np.arange(stride + 1, dtype=np.float32) / stride
     w = np.stack([1 - w1, w1], -1)  # (stride+1, 2)
-    weights = np.einsum("ap,bq,cr->abcpqr", w, w, w).reshape((stride + 1) ** 3, 8)
-    local = np.stack(np.meshgrid(*[np.arange(stride + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    m = stride + 1
+    weights = np.einsum("ap,bq,cr->abcpqr", w, w, w).reshape(m**3, 8)
+    block = max(1, nodes_per_block // m**3)
+    r = out.shape[0]
+    if stride >= 4:  # big cells: one slice assignment per cell beats scattered writes
+        for a in range(0, len(mins), block):
+            vals = _clamp_away(corners[a:a + block] @ weights.T, h).reshape(-1, m, m, m)
+            for (x, y, z), v in zip(mins[a:a + block].tolist(), vals):
+                out[x:x + m, y:y + m, z:z + m] = v[:r - x, :r - y, :r - z]
+        return
+    local = np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 3)
     for a in range(0, len(mins), block):
-        vals = corners[a:a + block] @ weights.T  # (k, (stride+1)³)
+        vals = corners[a:a + block] @ weights.T  # (k, m³)
         ijk = mins[a:a + block, None, :] + local[None]
         _write(out, ijk.reshape(-1, 3), _clamp_away(vals.reshape(-1), h))
 
@@ -310,7 +320,7 @@ def sparse_sdf_grid(
     margin: float = 1.0,
     device=None,
     chunk: int = 2**20,
-    progress: Optional[Progress] = None,
+    progress: Progress | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring).
 
@@ -338,7 +348,7 @@ def sparse_sdf_grid(
     stride = _choose_stride(r, coarse)
     n = -(-(r - 1) // stride) + 1  # coarse nodes per axis
     p = (n - 1) * stride + 1  # padded fine lattice, ≥ R
-    n_levels = int(round(math.log2(stride))) + 1
+    n_levels = round(math.log2(stride)) + 1
     levels: list[dict] = []
     t_all = time.perf_counter()
 
@@ -362,8 +372,8 @@ def sparse_sdf_grid(
         prev_keys = ((lattice[..., 0] * p + lattice[..., 1]) * p + lattice[..., 2]).reshape(-1)
         prev_vals = cvals.reshape(-1)
         del lattice
-        levels.append(dict(stride=stride, lattice=n, evaluations=n**3, cells_refined=len(cells),
-                           seconds=time.perf_counter() - t0))
+        levels.append({"stride": stride, "lattice": n, "evaluations": n**3, "cells_refined": len(cells),
+                           "seconds": time.perf_counter() - t0})
         if progress is not None:
             progress(1, n_levels)
 
@@ -375,10 +385,15 @@ def sparse_sdf_grid(
             k = len(cells)
             new = 0
             if k:
-                nodes = cells[:, None, :] + c * _OFF27[None]  # (K, 27, 3)
-                keys = ((nodes[..., 0] * p + nodes[..., 1]) * p + nodes[..., 2]).reshape(-1)
-                del nodes
-                ukeys, inv = np.unique(keys, return_inverse=True)
+                # Flat keys are linear in the indices: key(cell + offset) = key(cell) + key(offset).
+                base = (cells[:, 0] * p + cells[:, 1]) * p + cells[:, 2]
+                off = c * ((_OFF27[:, 0] * p + _OFF27[:, 1]) * p + _OFF27[:, 2])
+                keys = (base[:, None] + off[None]).reshape(-1)
+                del base
+                if c == 1:  # the last level needs no per-cell view of the nodes
+                    ukeys, inv = np.unique(keys), None
+                else:
+                    ukeys, inv = np.unique(keys, return_inverse=True)
                 del keys
                 ui = np.stack([ukeys // (p * p), (ukeys // p) % p, ukeys % p], -1)
                 known = (ui % s == 0).all(-1)  # on the parent lattice: corners of parent cells
@@ -402,21 +417,21 @@ def sparse_sdf_grid(
                     _fill_cells(out, cmins[~cflag], ccorners[~cflag], c, h)
                     cells = cmins[cflag]
                     prev_keys, prev_vals = ukeys, uvals
-            levels.append(dict(stride=c, lattice=(n - 1) * (stride // c) + 1, evaluations=new,
-                               cells_refined=len(cells), seconds=time.perf_counter() - t0))
+            levels.append({"stride": c, "lattice": (n - 1) * (stride // c) + 1, "evaluations": new,
+                               "cells_refined": len(cells), "seconds": time.perf_counter() - t0})
             if progress is not None:
                 progress(len(levels), n_levels)
             s = c
 
     dense = r**3
-    stats = dict(
-        evaluations=int(evaluations),
-        dense_equivalent=dense,
-        ratio=dense / max(int(evaluations), 1),
-        seconds=time.perf_counter() - t_all,
-        seconds_per_level=[lv["seconds"] for lv in levels],
-        levels=levels,
-    )
+    stats = {
+        "evaluations": int(evaluations),
+        "dense_equivalent": dense,
+        "ratio": dense / max(int(evaluations), 1),
+        "seconds": time.perf_counter() - t_all,
+        "seconds_per_level": [lv["seconds"] for lv in levels],
+        "levels": levels,
+    }
     return out, stats
 
 
@@ -468,5 +483,5 @@ def surface_agreement(grid_a: np.ndarray, grid_b: np.ndarray, bound: float, leve
         dist = 0.0 if len(va) == len(vb) else math.inf
     ea, ca = mesh_topology(fa)
     eb, cb = mesh_topology(fb)
-    return dict(max_vertex_distance=dist, euler_a=ea, euler_b=eb, components_a=ca, components_b=cb,
-                vertices_a=len(va), vertices_b=len(vb), same_topology=(ea == eb and ca == cb))
+    return {"max_vertex_distance": dist, "euler_a": ea, "euler_b": eb, "components_a": ca, "components_b": cb,
+                "vertices_a": len(va), "vertices_b": len(vb), "same_topology": (ea == eb and ca == cb)}
