@@ -18,11 +18,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # `panohair generate` does not exist yet: until it does, the demo runs the most complete path
-# that does exist, the analytic preview through the rendering core and the Gabor filter.
+# that does exist, the synthetic teacher's renders, orientation maps and exact truth for seed 0.
 demo: $(STAMP)
-	@echo "make demo: 'panohair generate' is not built yet; running 'panohair preview-analytic' instead"
-	$(VENV)/bin/panohair preview-analytic --out out/demo
-	@echo "outputs in out/demo: contact_sheet.png (one row per view), view*_*.png, report.json"
+	@echo "make demo: 'panohair generate' is not built yet; running 'panohair teacher render' instead"
+	$(VENV)/bin/panohair teacher render --seed 0 --views 4 --out out/demo
+	@echo "outputs in out/demo: contact_sheet.png (one row per view), view*_*.png, report.json;"
+	@echo "out/demo/truth/head.ply and hair_volume.ply open in Blender (File > Import > Stanford PLY)"
 
 test: $(STAMP)
 	$(PY) -m pytest -q
