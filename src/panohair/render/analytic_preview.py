@@ -31,6 +31,7 @@ from panohair.render.sdf2dens import SDF2Dens
 from panohair.render.surface import find_surface
 from panohair.render.volume import render_rays
 from panohair.supervision.gabor import CONFIDENCE_THRESHOLD, orientation_map
+from panohair.teachers.synthetic.fields import ellipsoid_sdf as _ellipsoid
 
 AXES = (0.19, 0.25, 0.22)
 HAIRLINE_Y = 0.02
@@ -38,14 +39,9 @@ BETA = 3e-4
 
 
 def ellipsoid_sdf(x: Tensor, axes=AXES) -> Tensor:
-    """Approximate signed distance (N, M) to an origin-centred ellipsoid; x: (N, M, 3).
-
-    The k0(k0 − 1)/k1 form: exact on the surface with |∇s| = 1 there, negative inside.
-    """
-    r = torch.tensor(axes, dtype=x.dtype, device=x.device)
-    k0 = (x / r).norm(dim=-1)
-    k1 = (x / r**2).norm(dim=-1).clamp_min(1e-9)
-    return k0 * (k0 - 1.0) / k1
+    """Signed distance (N, M) to the origin-centred head ellipsoid at x (N, M, 3), negative inside
+    (the synthetic teacher's k0(k0 − 1)/k1 primitive: exact on the surface, |∇s| = 1 there)."""
+    return _ellipsoid(*x.unbind(-1), *axes)
 
 
 def azimuth(x: Tensor) -> Tensor:
