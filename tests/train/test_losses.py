@@ -297,3 +297,23 @@ def test_total_loss_combines_weighted_terms():
     assert total_loss({}, w, 0).item() == 0.0
     with pytest.raises(KeyError):
         total_loss({"imgae": torch.tensor(1.0)}, w, 0)
+
+
+def test_empty_views_give_finite_gradients_under_a_large_weight():
+    # A view whose points all fall outside it used to divide by a tiny floor: 1/tiny times a loss
+    # weight of 10 overflowed to inf in backward, and inf · (weight 0) poisoned every gradient.
+    import torch
+
+    from panohair.geometry.cameras import orbit_poses
+    from panohair.train.losses import projection_loss
+
+    cams = orbit_poses(2)
+    pts = torch.tensor([[0.0, 0.0, 0.3], [0.02, 0.01, 0.3]])
+    ori = torch.randn(2, 3, requires_grad=True)
+    theta = torch.rand(2, 16, 16)
+    weight = torch.ones(2, 16, 16)
+    weight[1] = 0.0  # view 1 sees nothing valid
+    loss, stats = projection_loss(pts, ori, cams, theta, weight)
+    (10.0 * loss).backward()
+    assert int(stats["valid"][1]) == 0
+    assert torch.isfinite(ori.grad).all()

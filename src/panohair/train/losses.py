@@ -84,7 +84,9 @@ def _weighted_mean(x: Tensor, weight: Tensor | None) -> Tensor:
         return x.mean()
     w = weight.detach().to(dtype=x.dtype, device=x.device).expand_as(x)
     den = w.sum()
-    return (w * x).sum() / den.clamp_min(torch.finfo(x.dtype).tiny)
+    # Not a tiny floor for the denominator: its inverse times a loss weight overflows to inf in
+    # the backward pass, and inf · 0 is NaN (see projection_loss).
+    return (w * x).sum() / torch.where(den > 0, den, torch.ones_like(den))
 
 
 def _safe_norm(v: Tensor, dim: int = -1, keepdim: bool = False) -> Tensor:
@@ -309,7 +311,11 @@ def projection_loss(
     w = w * (line_w.detach() >= min_line_weight).to(dtype)
     err = orientation_error(theta_hat, target)  # (K, M)
     wsum = w.sum(-1)
-    per_view = (w * err).sum(-1) / wsum.clamp_min(torch.finfo(dtype).tiny)
+    # A view with no valid point contributes 0. Its denominator is 1, not a tiny floor: 1/tiny
+    # times a loss weight overflows to inf in the backward pass, and inf · (w = 0) is NaN.
+    has = wsum > 0
+    per_view = torch.where(has, (w * err).sum(-1) / torch.where(has, wsum, torch.ones_like(wsum)),
+                           torch.zeros_like(wsum))
     loss = per_view.sum()
     stats = {
         "valid": (w > 0).sum(-1),

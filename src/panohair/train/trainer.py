@@ -209,6 +209,8 @@ class Trainer:
         self.step = 0
         self.out = ensure_dir(cfg.out) if self.rank == 0 else Path(cfg.out)
         self.history: list[dict] = []
+        self.skipped = 0
+        """Steps whose loss or gradients were not finite (their update is skipped)."""
         if cfg.resume:
             self.load(self.out / CHECKPOINT_NAME)
 
@@ -219,7 +221,8 @@ class Trainer:
         tensors.update(opt_tensors)
         meta = {"kind": "panohair-student-training", "step": self.step, "student": self.model.config_dict(),
                 "optimizer": opt_meta, "train": {k: str(v) for k, v in asdict(self.cfg).items()},
-                "teacher": getattr(self.teacher, "name", "unknown"), "history": self.history}
+                "teacher": getattr(self.teacher, "name", "unknown"), "history": self.history,
+                "skipped": self.skipped}
         return tensors, meta
 
     def save(self) -> None:
@@ -238,6 +241,7 @@ class Trainer:
         optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
         self.step = int(meta["step"])
         self.history = list(meta.get("history", []))
+        self.skipped = int(meta.get("skipped", 0))
 
     # ---------------------------------------------------------------- training
     def backward(self, batch_step: int | None = None) -> tuple[Tensor, dict[str, Tensor], dict]:
@@ -273,11 +277,17 @@ class Trainer:
     def train_step(self, batch_step: int | None = None) -> dict[str, float]:
         """One optimisation step; returns the logged scalars."""
         loss, terms, info = self.backward(batch_step)
-        self.optimizer.step()
+        finite = bool(torch.isfinite(loss)) and all(
+            bool(torch.isfinite(p.grad).all()) for p in self.model.parameters() if p.grad is not None)
+        if finite:
+            self.optimizer.step()
+        else:  # one bad batch must not poison the weights; the step counts, the update is skipped
+            self.skipped += 1
         self.step += 1
-        row = {"step": self.step, "loss": float(loss)}
-        row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
-        row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
+        row = {"step": self.step, "loss": float(loss) if finite else -1.0, "skipped": self.skipped}
+        if finite:
+            row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
+            row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
         row.update({"beta": info["beta"], "hit_share": info["hit_share"]})
         self.last_info = info
         return row
