@@ -43,6 +43,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.train.trainer:run",
         "distil a student from the teacher (single process, or under torchrun)",
     ),
+    "extract": Command(
+        config.ExtractConfig,
+        "panohair.extract.pipeline:run",
+        "latent to head mesh, hair surface and closed hair volume (PLY)",
+    ),
     "eval": Command(
         config.EvalConfig,
         "panohair.eval.evaluate:run",

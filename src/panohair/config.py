@@ -115,3 +115,29 @@ class EvalConfig:
     """Teacher-output cache folder (default $PANOHAIR_CACHE or ~/.cache/panohair)."""
     device: str = "cpu"
     """Torch device."""
+
+
+@dataclass
+class ExtractConfig:
+    """Latent → head mesh (per-vertex hair label and orientation), the hair's outer surface and the
+    closed hair volume, as PLYs: DIR/head.ply, DIR/hair_surface.ply, DIR/hair_volume.ply and
+    DIR/report.json (timings per stage, counts, checks)."""
+
+    seed: int = 0
+    """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    out: Path = Path("out/extract")
+    """Output folder."""
+    resolution: int = 512
+    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024; the paper: 512)."""
+    checkpoint: Path | None = None
+    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    flame: Path | None = None
+    """A FLAME model file (generic_model.pkl) to use as the scalp model instead of the procedural head."""
+    flame_masks: Path | None = None
+    """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
+    depth: float = 0.08
+    """Extrusion depth of the hair surface toward the scalp (world units; must reach inside the head)."""
+    dense: bool = False
+    """Evaluate the SDF on every grid point (the reference path) instead of coarse-to-fine."""
+    device: str = "cpu"
+    """Torch device."""

@@ -11,8 +11,8 @@ differentiated (they come from the teacher or from discrete tests).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import torch
 import torch.nn.functional as F
@@ -28,17 +28,17 @@ from panohair.geometry.projection import (
 )
 
 __all__ = [
-    "LossWeights",
-    "density_schedule",
-    "density_l1",
-    "image_mse",
-    "hair_bce",
-    "tangential_loss",
-    "eikonal_loss",
-    "projection_loss",
-    "weighted_terms",
-    "total_loss",
     "TERM_NAMES",
+    "LossWeights",
+    "density_l1",
+    "density_schedule",
+    "eikonal_loss",
+    "hair_bce",
+    "image_mse",
+    "projection_loss",
+    "tangential_loss",
+    "total_loss",
+    "weighted_terms",
 ]
 
 TERM_NAMES = ("density", "image", "hair", "tangential", "projection", "eikonal")
@@ -98,7 +98,7 @@ def _safe_norm(v: Tensor, dim: int = -1, keepdim: bool = False) -> Tensor:
 # Schedule
 # --------------------------------------------------------------------------------------------
 
-def density_schedule(step: int | float, end: int | float) -> float:
+def density_schedule(step: float, end: float) -> float:
     """δ(t) of paper Eq. 4: 1 at t = 0, decaying to 0 at t = ``end`` and 0 afterwards.
 
     We use a half-cosine, δ(t) = ½·(1 + cos(π·t/end)) for 0 ≤ t < end: it keeps nearly the full

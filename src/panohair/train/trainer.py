@@ -127,7 +127,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     # are held fixed there, so that the orientation and label losses (λ3..λ5 = 10) cannot move the
     # geometry: it learns from the density, image and eikonal terms.
     x_s = (origins + t_hit[..., None] * dirs).detach()
-    sdf_s, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=True)
+    _, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=True)
     pred = model(trigrid, x_s)
     hair_prob = torch.where(hit, pred.hair_prob, torch.zeros_like(pred.hair_prob))
     hair_target = targets["hair"][first].reshape(n_lat, -1)
@@ -296,7 +296,7 @@ class Trainer:
         """(3, 2s, 2s) grid of the last step's first view: teacher I⁺ | student render over
         teacher hair mask | student hair mask (rendered)."""
         info = self.last_info
-        grey = lambda m: m[0].expand(3, -1, -1)  # noqa: E731
+        grey = lambda m: m[0].expand(3, -1, -1)
         top = torch.cat([info["teacher_image"][0], info["student_image"][0]], dim=-1)
         bottom = torch.cat([grey(info["teacher_hair"]), grey(info["student_hair"])], dim=-1)
         return torch.cat([top, bottom], dim=-2).clamp(0, 1).cpu()

@@ -1,0 +1,91 @@
+"""The student's head mesh: SDF on the extraction grid, marching cubes, labels and orientations.
+
+The paper's inference path: sample the student's SDF on a 512³ grid over [-0.75, 0.75]³, run
+marching cubes, and evaluate the hair label and the 3D orientation at the mesh vertices. The grid
+comes from :func:`panohair.extract.grid.sparse_sdf_grid` (or the dense reference path), so only
+cells near the surface are evaluated.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from panohair.extract.grid import GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_grid
+from panohair.extract.mesh import marching_cubes
+from panohair.student.model import Student
+
+__all__ = ["HeadMesh", "extract_head", "student_sdf_fn", "vertex_attributes"]
+
+
+@dataclass
+class HeadMesh:
+    """The full head surface with per-vertex hair labels and orientations.
+
+    vertices: (V, 3) float32 world; faces: (F, 3) int64 (closed, outward); hair: (V,) float32 hair
+    probability; orientation: (V, 3) float32 unit, sign-free; sdf: the (R, R, R) grid it came from,
+    indexed [x, y, z] over ``spec``; stats: evaluation counts and timings.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    hair: np.ndarray
+    orientation: np.ndarray
+    sdf: np.ndarray
+    spec: GridSpec
+    stats: dict = field(default_factory=dict)
+
+
+def student_sdf_fn(model: Student, trigrid: Tensor) -> SDFFn:
+    """The student's SDF for one tri-grid (1, 3, C, D, H, W) as an extraction ``sdf_fn``:
+    points (1, M, 3) → (1, M)."""
+
+    def sdf(points: Tensor) -> Tensor:
+        return model.sdf(trigrid, points.to(trigrid.dtype))
+
+    return sdf
+
+
+@torch.no_grad()
+def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
+                      chunk: int = 1 << 17) -> tuple[np.ndarray, np.ndarray]:
+    """Hair probability (V,) and unit orientation (V, 3) at world vertices (V, 3), chunked."""
+    dev = trigrid.device
+    hair, orient = [], []
+    for part in torch.from_numpy(np.ascontiguousarray(vertices, np.float32)).split(chunk):
+        out = model(trigrid, part.to(dev)[None])
+        hair.append(out.hair_prob[0].cpu())
+        orient.append(out.orientation[0].cpu())
+    if not hair:
+        return np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
+    return torch.cat(hair).numpy(), torch.cat(orient).numpy()
+
+
+def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, sparse: bool = True,
+                 chunk: int = 1 << 18, progress=None) -> HeadMesh:
+    """Head mesh of one tri-grid (1, 3, C, D, H, W) on ``spec`` (default 512³ over ±0.75).
+
+    sparse=False runs the dense reference grid. progress: optional callable(done, total) for the
+    grid levels.
+    """
+    spec = GridSpec() if spec is None else spec
+    fn = student_sdf_fn(model, trigrid)
+    t0 = time.perf_counter()
+    if sparse:
+        grid, gstats = sparse_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk, progress=progress)
+    else:
+        grid = dense_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk)
+        gstats = {"evaluations": spec.resolution ** 3}
+    t1 = time.perf_counter()
+    verts, faces = marching_cubes(grid, spec.bound)
+    t2 = time.perf_counter()
+    hair, orient = vertex_attributes(model, trigrid, verts)
+    t3 = time.perf_counter()
+    stats = {"grid_evaluations": int(gstats["evaluations"]), "grid_seconds": t1 - t0,
+             "marching_cubes_seconds": t2 - t1, "attributes_seconds": t3 - t2,
+             "vertices": len(verts), "faces": len(faces)}
+    return HeadMesh(verts, faces, hair, orient, grid, spec, stats)

@@ -1,0 +1,131 @@
+"""Latent → head mesh → hair surface → closed hair volume, and the files that hold them.
+
+Stages (each timed in the report): the teacher's tri-grid for z; the student's SDF on the
+extraction grid (sparse coarse-to-fine by default); marching cubes; hair labels and orientations
+at the vertices; the hair's outer surface; the scalp model (procedural, or a FLAME file) placed by
+the universal fit; the extruded, head-subtracted hair volume. ``panohair extract`` runs them and
+writes the three PLYs; ``panohair generate`` reuses :func:`extract_latent` and goes on to strands.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from panohair.config import ExtractConfig
+from panohair.devices import resolve_device
+from panohair.errors import require
+from panohair.extract.grid import GridSpec
+from panohair.extract.hair_surface import HairSurface, hair_surface
+from panohair.extract.head import HeadMesh, extract_head
+from panohair.extract.mesh import is_manifold, is_watertight
+from panohair.io.atomic import ensure_dir, write_text
+from panohair.io.meshes import write_ply
+from panohair.progress import progress_bar
+from panohair.student.model import Student
+from panohair.volume.hair_volume import HairVolume, hair_volume
+from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
+
+__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "write_extraction"]
+
+COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
+
+
+@dataclass
+class Extraction:
+    """Everything extracted from one latent (see the module docstring) and the stage timings."""
+
+    head: HeadMesh
+    hair: HairSurface
+    volume: HairVolume
+    scalp: ScalpModel
+    timings: dict = field(default_factory=dict)
+
+
+def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> ScalpModel:
+    """The procedural scalp, or the user's FLAME file (with its masks file when given)."""
+    require(flame_masks is None or flame is not None, "--flame-masks needs --flame")
+    return procedural_scalp() if flame is None else flame_scalp(flame, flame_masks)
+
+
+def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: GridSpec | None = None,
+                   sparse: bool = True, depth: float = 0.08, progress=None) -> Extraction:
+    """All extraction stages for one tri-grid (1, 3, C, D, H, W)."""
+    timings: dict[str, float] = {}
+    t = time.perf_counter()
+    head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
+    timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
+                    "vertex_attributes": head.stats["attributes_seconds"]})
+    t = time.perf_counter()
+    hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
+    timings["hair_surface"] = time.perf_counter() - t
+    t = time.perf_counter()
+    volume = hair_volume(head, scalp, depth=depth)
+    timings["hair_volume"] = time.perf_counter() - t
+    return Extraction(head, hair, volume, scalp, timings)
+
+
+def write_extraction(result: Extraction, out: Path) -> dict:
+    """head.ply (per-vertex ``hair`` and ``orientation_0..2``), hair_surface.ply (``orientation``),
+    hair_volume.ply, each written atomically into ``out``. Returns counts and checks for the report."""
+    out = ensure_dir(Path(out))
+    head, hair, vol = result.head, result.hair, result.volume
+    write_ply(out / "head.ply", head.vertices, head.faces,
+              {"hair": head.hair, "orientation": head.orientation}, COMMENT)
+    write_ply(out / "hair_surface.ply", hair.vertices, hair.faces,
+              {"hair": hair.hair, "orientation": hair.orientation}, COMMENT)
+    write_ply(out / "hair_volume.ply", vol.vertices, vol.faces, None, COMMENT)
+    return {
+        "head": {"vertices": len(head.vertices), "faces": len(head.faces),
+                 "hair_vertices": int((head.hair >= 0.5).sum())},
+        "hair_surface": {"vertices": len(hair.vertices), "faces": len(hair.faces)},
+        "hair_volume": {"vertices": len(vol.vertices), "faces": len(vol.faces),
+                        "watertight": bool(len(vol.faces) and is_watertight(vol.faces)),
+                        "manifold": bool(len(vol.faces) and is_manifold(vol.faces, len(vol.vertices))),
+                        "components": vol.stats.get("components", 0)},
+    }
+
+
+def run(cfg: ExtractConfig) -> None:
+    """``panohair extract``."""
+    from panohair.eval.evaluate import load_student
+    from panohair.teachers.synthetic.params import latent_from_seed
+    from panohair.teachers.synthetic.teacher import SyntheticTeacher
+
+    spec = GridSpec(cfg.resolution, 0.75)  # validates the resolution
+    require(cfg.depth > 0, f"--depth {cfg.depth} must be positive")
+    device = resolve_device(cfg.device)
+    t0 = time.perf_counter()
+    scalp = scalp_model(cfg.flame, cfg.flame_masks)
+    model, _ = load_student(cfg.checkpoint, device)
+    model.eval()
+    teacher = SyntheticTeacher(device=device)
+    z = latent_from_seed(cfg.seed).to(device)
+    t_setup = time.perf_counter() - t0
+    with progress_bar() as bar:
+        task = bar.add_task("extract", total=4, status="tri-grid")
+        t = time.perf_counter()
+        with torch.no_grad():
+            trigrid = teacher.trigrid(z)
+        t_trigrid = time.perf_counter() - t
+        bar.update(task, completed=1, status="sdf grid")
+        result = extract_latent(model, trigrid, scalp, spec, sparse=not cfg.dense, depth=cfg.depth)
+        bar.update(task, completed=3, status="writing")
+        counts = write_extraction(result, cfg.out)
+        bar.update(task, completed=4, status="done")
+    timings = {"setup": t_setup, "trigrid": t_trigrid, **result.timings}
+    latent_to_volume = sum(v for k, v in timings.items() if k != "setup")
+    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
+              "scalp": {"model": scalp.name, "universal_fit": scalp.fit},
+              "grid_evaluations": result.head.stats["grid_evaluations"],
+              "timings_seconds": {k: round(v, 3) for k, v in timings.items()},
+              "latent_to_hair_volume_seconds": round(latent_to_volume, 3), **counts}
+    write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
+    print(json.dumps({"out": str(cfg.out), "latent_to_hair_volume_seconds": report["latent_to_hair_volume_seconds"],
+                      "hair_volume": counts["hair_volume"]}))
+

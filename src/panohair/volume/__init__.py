@@ -1,0 +1,1 @@
+"""Hair volume: scalp models (procedural, FLAME) and the closed hair volume."""

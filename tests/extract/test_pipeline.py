@@ -1,0 +1,56 @@
+"""`panohair extract` end to end on a small grid with a random-weight student checkpoint."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from panohair.cli import main
+from panohair.extract.mesh import is_manifold, is_watertight
+from panohair.io.checkpoints import save_checkpoint
+from panohair.io.meshes import read_ply
+from panohair.student.model import Student, StudentConfig
+
+
+@pytest.fixture(scope="module")
+def student_checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    model = Student(StudentConfig(hidden=32))
+    path = tmp_path_factory.mktemp("ckpt") / "student"
+    save_checkpoint(path, {f"student.{k}": v for k, v in model.state_dict().items()},
+                    {"kind": "panohair-student", "student": model.config_dict()})
+    return path
+
+
+def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_checkpoint, monkeypatch):
+    monkeypatch.setenv("PANOHAIR_PROGRESS", "0")
+    out = tmp_path / "ex"
+    assert main(["extract", "--seed", "3", "--resolution", "96", "--checkpoint", str(student_checkpoint),
+                 "--out", str(out)]) == 0
+    _, f, props = read_ply(out / "head.ply")
+    assert len(f) > 0 and {"hair", "orientation_0", "orientation_1", "orientation_2"} <= set(props)
+    orient = np.stack([props[f"orientation_{k}"] for k in range(3)], 1)
+    assert np.allclose(np.linalg.norm(orient, axis=1), 1.0, atol=1e-4)
+    _, _, hprops = read_ply(out / "hair_surface.ply")
+    assert "orientation_0" in hprops
+    vv, vf, _ = read_ply(out / "hair_volume.ply")
+    report = json.loads((out / "report.json").read_text())
+    assert report["hair_volume"]["faces"] == len(vf)
+    if len(vf):  # a random student's labels may leave no hair; when there is a volume it is closed
+        assert is_watertight(vf) and is_manifold(vf, len(vv))
+    for stage in ("trigrid", "sdf_grid", "marching_cubes", "vertex_attributes", "hair_surface", "hair_volume"):
+        assert stage in report["timings_seconds"]
+    assert not list(out.glob("*.tmp*"))  # nothing half-written left behind
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--resolution", "16"], "resolution 16 is out of range"),
+    (["--depth", "-1"], "--depth"),
+    (["--flame", "/nonexistent/generic_model.pkl"], "does not exist"),
+    (["--flame-masks", "/nonexistent/m.pkl"], "--flame-masks needs --flame"),
+])
+def test_extract_bad_input_is_one_line(args, fragment, tmp_path, student_checkpoint, capsys):
+    code = main(["extract", "--checkpoint", str(student_checkpoint), "--out", str(tmp_path / "x"), *args])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and fragment in err[0], err
