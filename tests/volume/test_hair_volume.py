@@ -2,42 +2,13 @@
 
 import numpy as np
 import pytest
-import torch
+from _hair_cap import Y0, R, T
+from _hair_cap import analytic_head as _analytic_head
+from _hair_cap import sphere_scalp as _sphere_scalp
 
 from panohair.errors import InputError
-from panohair.extract.grid import GridSpec, dense_sdf_grid
-from panohair.extract.head import HeadMesh
-from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
+from panohair.extract.mesh import is_manifold, is_watertight
 from panohair.volume.hair_volume import hair_volume
-from panohair.volume.scalp import ScalpModel
-
-R, T, Y0 = 0.2, 0.03, 0.05  # head radius, hair thickness, the cap's lower edge
-
-
-def _cap_sdf(p: torch.Tensor) -> torch.Tensor:
-    r = torch.linalg.vector_norm(p, dim=-1)
-    return torch.maximum(r - (R + T), Y0 - p[..., 1])
-
-
-def _head_sdf(p: torch.Tensor) -> torch.Tensor:
-    return torch.minimum(torch.linalg.vector_norm(p, dim=-1) - R, _cap_sdf(p))
-
-
-def _analytic_head(resolution: int = 128, labels=None) -> HeadMesh:
-    spec = GridSpec(resolution, 0.4)
-    grid = dense_sdf_grid(_head_sdf, spec)
-    v, f = marching_cubes(grid, spec.bound)
-    hair = (_cap_sdf(torch.from_numpy(v)) < 0.5 * spec.spacing).float().numpy() if labels is None else labels(v)
-    return HeadMesh(v, f, hair, np.zeros_like(v), grid, spec)
-
-
-def _sphere_scalp(radius: float = R) -> ScalpModel:
-    def sdf(p: np.ndarray) -> np.ndarray:
-        return (np.linalg.norm(p, axis=1) - radius).astype(np.float32)
-
-    empty = np.zeros((0, 3))
-    return ScalpModel(empty.astype(np.float32), empty.astype(np.int64), np.zeros(0, bool),
-                      np.zeros((0, 2), np.float32), sdf, "sphere")
 
 
 def _truth(vol) -> np.ndarray:

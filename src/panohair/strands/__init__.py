@@ -1,0 +1,1 @@
+"""Strands: roots on the scalp, growth along the orientation field, optimisation."""

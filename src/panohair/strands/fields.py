@@ -1,0 +1,126 @@
+"""Fields on box grids that strand growth samples: the hair volume and the orientation field.
+
+:class:`GridField` holds values on a box lattice (origin + spacing · (i, j, k)) and samples them
+trilinearly, with gradients, in torch — the hair volume's field G_h (negative inside) is one.
+
+:class:`OrientationField` carries the student's orientations from the outer hair surface into the
+volume: every lattice node in and around the volume gets the principal direction of the structure
+tensor Σ w·o oᵀ of its nearest hair-surface vertices (Gaussian weights), so it is sign-free like the
+orientations themselves. Sampling is trilinear after flipping each corner vector to agree with a
+reference direction (the strand's current heading): a line field has no sign to interpolate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+__all__ = ["GridField", "OrientationField", "orientation_field"]
+
+
+@dataclass
+class GridField:
+    """values (C, X, Y, Z) float32 at origin (3,) + spacing · (i, j, k); sampled with clamping."""
+
+    values: Tensor
+    origin: Tensor
+    spacing: float
+
+    @classmethod
+    def from_numpy(cls, values: np.ndarray, origin, spacing: float, device=None) -> GridField:
+        v = torch.as_tensor(np.asarray(values, np.float32), device=device)
+        if v.ndim == 3:
+            v = v[None]
+        return cls(v, torch.as_tensor(np.asarray(origin, np.float32), device=device), float(spacing))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return tuple(self.values.shape[1:])
+
+    def _normalised(self, points: Tensor) -> Tensor:
+        size = torch.tensor(self.shape, dtype=points.dtype, device=points.device) - 1
+        return 2.0 * (points - self.origin.to(points)) / (self.spacing * size.clamp_min(1)) - 1.0
+
+    def __call__(self, points: Tensor) -> Tensor:
+        """Trilinear values at points (M, 3) → (M, C) (M when C = 1); differentiable in points."""
+        g = self._normalised(points).reshape(1, -1, 1, 1, 3)
+        # grid_sample reads a point's (x, y, z) as (W, H, D) indices of a (N, C, D, H, W) input.
+        vol = self.values.permute(0, 3, 2, 1)[None]  # (1, C, Z, Y, X)
+        out = F.grid_sample(vol.to(points.dtype), g, mode="bilinear", padding_mode="border", align_corners=True)
+        out = out.reshape(self.values.shape[0], -1).t()
+        return out[:, 0] if out.shape[1] == 1 else out
+
+    def gradient(self, points: Tensor) -> Tensor:
+        """∇ of the (single-channel) field at points (M, 3) → (M, 3), by central differences of
+        the trilinear interpolant (half a voxel apart)."""
+        h = 0.5 * self.spacing
+        eye = torch.eye(3, dtype=points.dtype, device=points.device) * h
+        cols = [(self(points + e) - self(points - e)) / (2 * h) for e in eye]
+        return torch.stack(cols, -1)
+
+
+@dataclass
+class OrientationField:
+    """Unit line directions vectors (X, Y, Z, 3) on a lattice (sign arbitrary per node)."""
+
+    vectors: Tensor
+    origin: Tensor
+    spacing: float
+
+    def __call__(self, points: Tensor, reference: Tensor) -> Tensor:
+        """Directions (M, 3) at points (M, 3), signed to agree with reference (M, 3)."""
+        dims = torch.tensor(self.vectors.shape[:3], device=points.device)
+        f = (points - self.origin.to(points)) / self.spacing
+        f = torch.minimum(f.clamp_min(0), (dims - 1).to(f))
+        i0 = torch.minimum(f.floor().long(), dims - 2).clamp_min(0)
+        w = f - i0.to(f)
+        out = torch.zeros_like(points)
+        for corner in range(8):
+            o = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=points.device)
+            idx = i0 + o
+            v = self.vectors[idx[:, 0], idx[:, 1], idx[:, 2]].to(points)
+            sign = torch.where((v * reference).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(points)
+            wt = torch.prod(torch.where(o.bool(), w, 1 - w), dim=-1, keepdim=True)
+            out = out + wt * sign * v
+        return F.normalize(out, dim=-1, eps=1e-12)
+
+
+def orientation_field(surface_points: np.ndarray, surface_orientations: np.ndarray, inside: GridField,
+                      spacing: float = 0.0045, k: int = 8, sigma: float = 0.008,
+                      band: float = 0.01) -> OrientationField:
+    """The orientation field on a lattice over ``inside``'s box (see the module docstring).
+
+    surface_points, surface_orientations: (S, 3) the hair surface's vertices and orientations;
+    inside: the hair volume field (negative inside); nodes with G_h < band get a direction (the
+    rest keep the nearest computed node's, so sampling near the boundary is defined).
+    """
+    dims = np.maximum(np.ceil((np.array(inside.shape) - 1) * inside.spacing / spacing).astype(int) + 1, 2)
+    origin = inside.origin.cpu().numpy().astype(np.float64)
+    axes = [origin[i] + spacing * np.arange(dims[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
+    with torch.no_grad():
+        g_h = inside(torch.from_numpy(grid)).numpy()
+    near = g_h < band
+    tree = cKDTree(surface_points)
+    kk = min(k, len(surface_points))
+    dist, idx = tree.query(grid[near], k=kk, workers=-1)
+    if kk == 1:
+        dist, idx = dist[:, None], idx[:, None]
+    o = surface_orientations[idx].astype(np.float64)  # (Q, k, 3)
+    w = np.exp(-0.5 * (dist / sigma) ** 2) + 1e-12
+    tensor = np.einsum("qk,qki,qkj->qij", w, o, o)
+    _, vecs = np.linalg.eigh(tensor)
+    principal = vecs[..., -1]  # eigenvector of the largest eigenvalue
+    out = np.zeros((len(grid), 3), np.float32)
+    out[near] = principal
+    if (~near).any() and near.any():
+        # Off the band: the value of the nearest node that has one.
+        _, nn = cKDTree(grid[near]).query(grid[~near], workers=-1)
+        out[~near] = principal[nn]
+    vectors = torch.from_numpy(out.reshape(*dims, 3))
+    return OrientationField(vectors, torch.from_numpy(origin.astype(np.float32)), float(spacing))

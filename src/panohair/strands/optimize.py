@@ -1,0 +1,109 @@
+"""Vectorised optimisation of all strand points after growth.
+
+What we keep from NeuralHaircut's strand stage, and why: its *volume* term (points outside the hair
+volume are penalised, squared, root excluded) and its *orientation* term (1 − |cos| between a
+segment and the field, applied near the visible outer surface, where the orientations were
+observed). What we drop: the strand prior (a SIREN decoder over a scalp texture, with a diffusion
+prior) and the rasterised silhouette/colour terms — the paper drops the raster terms too, and our
+points start from strands already grown along the field, so a prior has nothing left to regularise
+that a smoothness and a segment-length term do not. The strands' own terms keep them hair-like:
+
+    L = λ_o · mean_near-surface (1 − |cos(p_{i+1} − p_i, o(p_i))|)
+      + λ_v · mean relu(G_h(p_i) + margin)² / h²               (inside the volume; outside the head)
+      + λ_s · mean ‖p_{i+1} − 2 p_i + p_{i−1}‖² / ℓ²            (smooth)
+      + λ_l · mean (‖p_{i+1} − p_i‖ / ℓ − 1)²                    (constant segment length ℓ)
+
+with ℓ each strand's length after growth / (L − 1), h the volume's voxel and the root p_0 fixed.
+G_h includes the head model (G_h = max(…, −s_head)), so "inside the volume" is also "outside the
+head". Adam on all points at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from panohair.strands.fields import GridField, OrientationField
+
+__all__ = ["StrandLossWeights", "optimize_strands", "orientation_targets", "strand_losses"]
+
+
+@dataclass
+class StrandLossWeights:
+    orientation: float = 1.0
+    volume: float = 1.0
+    smooth: float = 0.5
+    length: float = 1.0
+    near_surface: float = 0.02
+    """Distance (world units) from the outer surface within which the orientation term applies."""
+    margin: float = 0.0
+    """How far inside the volume points are pushed (world units)."""
+
+
+def strand_losses(points: Tensor, seg_length: Tensor, volume: GridField, targets: Tensor, near: Tensor,
+                  w: StrandLossWeights) -> dict[str, Tensor]:
+    """Each term of L (module docstring) for strands points (R, L, 3) with target segment lengths
+    seg_length (R,), target directions targets (R, L − 1, 3) at the segments and the
+    near-surface mask near (R, L − 1) (see :func:`orientation_targets`)."""
+    seg = points[:, 1:] - points[:, :-1]
+    cos = F.cosine_similarity(seg, targets, dim=-1).abs()
+    terms = {"orientation": ((1 - cos) * near).sum() / near.sum().clamp_min(1)}
+    g = volume(points[:, 1:].reshape(-1, 3))
+    terms["volume"] = F.relu(g + w.margin).pow(2).mean() / volume.spacing ** 2
+    ell = seg_length.clamp_min(1e-6)[:, None]
+    bend = points[:, 2:] - 2 * points[:, 1:-1] + points[:, :-2]
+    terms["smooth"] = (bend.pow(2).sum(-1) / ell ** 2).mean()
+    terms["length"] = (seg.norm(dim=-1) / ell - 1).pow(2).mean()
+    return terms
+
+
+@torch.no_grad()
+def orientation_targets(points: Tensor, orientation: OrientationField, surface_distance: GridField | None,
+                        w: StrandLossWeights) -> tuple[Tensor, Tensor]:
+    """The field's direction at each segment's midpoint, signed like the segment (R, L − 1, 3), and
+    the near-surface mask (R, L − 1) float."""
+    seg = points[:, 1:] - points[:, :-1]
+    mids = (0.5 * (points[:, 1:] + points[:, :-1])).reshape(-1, 3)
+    o = orientation(mids, seg.reshape(-1, 3)).reshape(seg.shape)
+    if surface_distance is None:
+        near = torch.ones(seg.shape[:2], dtype=points.dtype, device=points.device)
+    else:
+        near = (surface_distance(mids) < w.near_surface).to(points.dtype).reshape(seg.shape[:2])
+    return o, near
+
+
+def optimize_strands(points: Tensor, volume: GridField, orientation: OrientationField,
+                     surface_distance: GridField | None = None, iterations: int = 40, step_share: float = 0.003,
+                     refresh: int = 10, weights: StrandLossWeights | None = None,
+                     progress=None) -> tuple[Tensor, list[dict]]:
+    """Optimised strands (R, L, 3) (root points unchanged) and the loss history per iteration.
+
+    Adam's step is ``step_share`` of the mean segment length (points move by about lr per
+    iteration, so the rate must be small against a segment); the field's directions at the
+    segments are re-read every ``refresh`` iterations (they change slowly with the points).
+    """
+    w = StrandLossWeights() if weights is None else weights
+    with torch.no_grad():
+        seg_length = (points[:, 1:] - points[:, :-1]).norm(dim=-1).mean(1)
+    root = points[:, :1].detach()
+    free = points[:, 1:].detach().clone().requires_grad_(True)
+    lr = step_share * float(seg_length.mean().clamp_min(1e-6))
+    opt = torch.optim.Adam([free], lr=lr)
+    history = []
+    targets = near = None
+    for it in range(iterations):
+        pts = torch.cat([root, free], 1)
+        if it % max(refresh, 1) == 0:
+            targets, near = orientation_targets(pts.detach(), orientation, surface_distance, w)
+        terms = strand_losses(pts, seg_length, volume, targets, near, w)
+        loss = sum(getattr(w, k) * v for k, v in terms.items())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        history.append({k: float(v.detach()) for k, v in terms.items()} | {"loss": float(loss.detach())})
+        if progress is not None:
+            progress(it + 1, iterations)
+    return torch.cat([root, free.detach()], 1), history

@@ -1,0 +1,106 @@
+"""Strand growth on an analytic head: a sphere under a spherical hair cap whose orientation field is
+the meridians (down from the crown), so the true strands are known exactly."""
+
+import numpy as np
+import pytest
+import torch
+from _hair_cap import Y0, R, T
+from _hair_cap import analytic_head as _analytic_head
+from _hair_cap import sphere_scalp as _sphere_scalp
+
+from panohair.errors import InputError
+from panohair.extract.hair_surface import hair_surface
+from panohair.extract.mesh import grid_axis, marching_cubes
+from panohair.strands.fields import GridField, orientation_field
+from panohair.strands.grow import grow_strands, resample_polylines
+from panohair.strands.optimize import optimize_strands
+from panohair.strands.roots import sample_roots
+from panohair.volume.hair_volume import hair_volume
+from panohair.volume.scalp import ScalpModel
+
+
+def meridian(p: np.ndarray) -> np.ndarray:
+    """Unit tangent of the meridian through p, pointing away from the crown (+y pole)."""
+    p = np.asarray(p, np.float64)
+    r2 = (p * p).sum(1, keepdims=True)
+    d = np.array([0.0, 1.0, 0.0]) - p[:, 1:2] * p / r2
+    return -(d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    head = _analytic_head(128)
+    head.orientation = meridian(head.vertices)
+    vol = hair_volume(head, _sphere_scalp())
+    surf = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
+    field = GridField.from_numpy(vol.field, vol.origin, vol.spacing)
+    orient = orientation_field(surf.vertices, surf.orientation, field)
+    ax = grid_axis(64, 0.3)
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    sv, sf = marching_cubes(np.sqrt(x * x + y * y + z * z) - R, 0.3)
+    scalp = ScalpModel(sv, sf, sv[sf].mean(1)[:, 1] > Y0, np.zeros((len(sv), 2), np.float32),
+                       _sphere_scalp().head_sdf, "sphere")
+    roots = sample_roots(scalp, field, 1500, seed=0)
+    strands, lengths = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals),
+                                    field, orient)
+    return {"field": field, "orient": orient, "roots": roots, "strands": strands, "lengths": lengths,
+            "scalp": scalp}
+
+
+def _angles(points: np.ndarray) -> np.ndarray:
+    seg = points[:, 1:] - points[:, :-1]
+    mid = 0.5 * (points[:, 1:] + points[:, :-1])
+    ok = np.linalg.norm(seg, axis=-1) > 1e-9
+    s = seg[ok] / np.linalg.norm(seg[ok], axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.abs((s * meridian(mid[ok])).sum(-1)), 0, 1)))
+
+
+def test_roots_are_on_the_covered_scalp_and_spread_by_area(scene):
+    roots = scene["roots"]
+    assert len(roots.positions) == 1500
+    r = np.linalg.norm(roots.positions, axis=1)
+    assert np.abs(r - R).max() < 2e-3  # on the scalp mesh
+    assert (roots.positions[:, 1] > Y0 - 0.005).all()  # only under the cap
+    # area-uniform: the share above the cap's mid height matches the spherical zone's area share
+    y_mid = 0.5 * (Y0 + R)
+    share = (roots.positions[:, 1] > y_mid).mean()
+    assert share == pytest.approx((R - y_mid) / (R - Y0), abs=0.04)
+    np.testing.assert_allclose(np.linalg.norm(roots.normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_grown_strands_follow_the_field_stay_inside_and_reach_the_cap_edge(scene):
+    pts = scene["strands"].numpy()
+    assert pts.shape == (1500, 100, 3)
+    assert np.median(_angles(pts)) < 5.0 and _angles(pts).mean() < 10.0
+    rad = np.linalg.norm(pts.reshape(-1, 3), axis=1)
+    assert ((rad > R - 2e-3) & (rad < R + T + 2e-3)).mean() > 0.99
+    # a strand runs down its meridian to the cap's lower edge: length r·(θ_edge − θ_root)
+    roots = scene["roots"].positions
+    rr = R + T / 2
+    th0 = np.arccos(np.clip(roots[:, 1] / np.linalg.norm(roots, axis=1), -1, 1))
+    true = rr * (np.arccos(Y0 / rr) - th0)
+    long = true > 0.03
+    ratio = scene["lengths"].numpy()[long] / true[long]
+    assert np.median(ratio) == pytest.approx(1.0, abs=0.2)
+
+
+def test_optimisation_lowers_the_loss_and_keeps_roots(scene):
+    pts = scene["strands"]
+    out, hist = optimize_strands(pts, scene["field"], scene["orient"], iterations=15)
+    assert hist[-1]["loss"] < hist[0]["loss"]
+    torch.testing.assert_close(out[:, 0], pts[:, 0])
+    assert _angles(out.numpy()).mean() <= _angles(pts.numpy()).mean() + 0.5
+
+
+def test_resample_polylines_is_equal_arclength():
+    t = torch.linspace(0, 1, 50)
+    poly = torch.stack([t, t ** 2, torch.zeros_like(t)], -1)[None]
+    out, length = resample_polylines(poly, 20)
+    seg = (out[0, 1:] - out[0, :-1]).norm(dim=-1)
+    assert float(seg.std() / seg.mean()) < 0.02
+    assert float(length) == pytest.approx(1.4789, abs=2e-3)  # ∫ sqrt(1 + 4t²) dt on [0, 1]
+
+
+def test_bad_root_count_is_refused(scene):
+    with pytest.raises(InputError, match="strand count"):
+        sample_roots(scene["scalp"], scene["field"], 0)
