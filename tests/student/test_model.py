@@ -111,7 +111,7 @@ def test_init_student_renders_a_sphere_through_render_rays():
         out = render_rays(model.field(tg), origins, dirs, n_coarse=32, n_fine=32,
                           activation=model.sdf2dens)
     assert out.values["rgb"].shape == (1, res * res, 3)
-    assert out.values["hair"].shape == (1, res * res, 1)
+    assert set(out.values) == {"rgb"}  # rendering runs the geometry trunk only
     opacity = out.opacity.reshape(res, res)
     # Central pixels look through the sphere; corners (≥ 0.36 off axis at the origin) miss it.
     assert (opacity[3:5, 3:5] > 0.99).all()
@@ -148,3 +148,14 @@ def test_rejects_mismatched_feature_dim():
     model = Student(StudentConfig(feature_dim=16))
     with pytest.raises(ValueError):
         model(_trigrid(n=1, c=32), _points(n=1, m=4))
+
+
+def test_attribute_losses_do_not_reach_the_geometry_trunk():
+    # Labels and orientations have their own trunk: their gradients leave the SDF untouched.
+    model = Student()
+    tg = _trigrid(n=1)
+    x = torch.rand(1, 64, 3) * 0.4 - 0.2
+    out = model(tg, x)
+    (out.hair_logit.sum() + out.orientation.sum()).backward()
+    assert all(p.grad is None for p in model.mlp.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.mlp_attributes.parameters())

@@ -1,13 +1,21 @@
 """The student Ψ: SDF, colour, hair label and 3D hair orientation over tri-grid features.
 
-Architecture (PanoHead's OSGDecoder shape, reference/panohead.md §7, widened and with four heads):
+Architecture (two decoders of PanoHead's OSGDecoder shape, reference/panohead.md §7, widened):
 
-    f = sample_trigrid(T, x)                         (N, M, C)   mean of the three planes
-    h = MLP(f)   [Linear → Softplus] × ``layers``    (N, M, H)
-    s = |x − c0| − r0 + head_sdf(h)                  (N, M)      signed distance, negative inside
-    c = sigmoid(head_rgb(h))                         (N, M, 3)   colour in [0, 1]
-    ℓ = head_hair(h)                                 (N, M)      hair logit (p = sigmoid(ℓ))
-    o = normalise(head_orient(h))                    (N, M, 3)   unit 3D hair orientation
+    f   = sample_trigrid(T, x)                        (N, M, C)   mean of the three planes
+    h_g = MLP_geometry(f)  [Linear → Softplus] × ``layers``        (N, M, H)
+    h_a = MLP_attributes(f)                                         (N, M, H)
+    s = |x − c0| − r0 + head_sdf(h_g)                 (N, M)      signed distance, negative inside
+    c = sigmoid(head_rgb(h_g))                        (N, M, 3)   colour in [0, 1]
+    ℓ = head_hair(h_a)                                (N, M)      hair logit (p = sigmoid(ℓ))
+    o = normalise(head_orient(h_a))                   (N, M, 3)   unit 3D hair orientation
+
+Why two trunks: with one shared trunk, the label and orientation losses (weights 10, read at
+surface points that are held fixed) dominate its gradients — measured on a training step, the
+trunk's gradient from the image loss was 100× smaller than from L_hair or L_proj — so the geometry
+starved. The geometry trunk now learns from the density, image and eikonal terms only, the
+attribute trunk from the hair, tangential and projection terms; rendering runs the geometry trunk
+alone.
 
 Geometric initialisation. The SDF is a sphere (centre c0, radius r0) plus a learned residual whose
 last (and only) layer starts at zero weight and bias, so at initialisation s(x) is *exactly*
@@ -118,21 +126,26 @@ class Student(nn.Module):
     Args:
         config: :class:`StudentConfig` (defaults when None).
 
-    Parameters: ``mlp`` (the shared trunk), ``head_sdf``, ``head_rgb``, ``head_hair``,
-    ``head_orient`` (one Linear each) and ``sdf2dens.rho`` (learnable β). The sphere centre is a
-    non-persistent buffer (it lives in the config, not the state dict).
+    Parameters: ``mlp`` (the geometry trunk), ``mlp_attributes`` (the label and orientation
+    trunk), ``head_sdf``, ``head_rgb``, ``head_hair``, ``head_orient`` (one Linear each) and
+    ``sdf2dens.rho`` (learnable β). The sphere centre is a non-persistent buffer (it lives in the
+    config, not the state dict).
     """
 
     def __init__(self, config: StudentConfig | None = None):
         super().__init__()
         self.config = config if config is not None else StudentConfig()
         cfg = self.config
-        trunk: list[nn.Module] = []
-        width = cfg.feature_dim
-        for _ in range(cfg.layers):
-            trunk += [nn.Linear(width, cfg.hidden), nn.Softplus()]
-            width = cfg.hidden
-        self.mlp = nn.Sequential(*trunk)
+        def trunk() -> nn.Sequential:
+            layers: list[nn.Module] = []
+            width = cfg.feature_dim
+            for _ in range(cfg.layers):
+                layers += [nn.Linear(width, cfg.hidden), nn.Softplus()]
+                width = cfg.hidden
+            return nn.Sequential(*layers)
+
+        self.mlp = trunk()
+        self.mlp_attributes = trunk()
         self.head_sdf = nn.Linear(cfg.hidden, 1)
         self.head_rgb = nn.Linear(cfg.hidden, 3)
         self.head_hair = nn.Linear(cfg.hidden, 1)
@@ -159,11 +172,10 @@ class Student(nn.Module):
                 f"points must be (N={trigrid.shape[0]}, M, 3), got {tuple(points.shape)}"
             )
 
-    def _trunk(self, trigrid: Tensor, points: Tensor) -> Tensor:
-        """Hidden features h (N, M, hidden) at points (N, M, 3)."""
+    def _features(self, trigrid: Tensor, points: Tensor) -> Tensor:
+        """Tri-grid features f (N, M, C) at points (N, M, 3)."""
         self._check(trigrid, points)
-        f = sample_trigrid(trigrid, points, self.config.box_warp)
-        return self.mlp(f)
+        return sample_trigrid(trigrid, points, self.config.box_warp)
 
     def _sphere(self, points: Tensor) -> Tensor:
         """|x − c0| − r0: (N, M)."""
@@ -181,17 +193,23 @@ class Student(nn.Module):
         orientation (N, M, 3) unit). Differentiable w.r.t. the tri-grid, the points and the
         parameters.
         """
-        h = self._trunk(trigrid, points)
+        f = self._features(trigrid, points)
+        h, a = self.mlp(f), self.mlp_attributes(f)
         return StudentOutput(
             sdf=self._sdf_from_hidden(h, points),
             rgb=torch.sigmoid(self.head_rgb(h)),
-            hair_logit=self.head_hair(h)[..., 0],
-            orientation=F.normalize(self.head_orient(h), dim=-1, eps=1e-12),
+            hair_logit=self.head_hair(a)[..., 0],
+            orientation=F.normalize(self.head_orient(a), dim=-1, eps=1e-12),
         )
 
     def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
-        """Signed distance (N, M) at points (N, M, 3) (only the trunk and the SDF head run)."""
-        return self._sdf_from_hidden(self._trunk(trigrid, points), points)
+        """Signed distance (N, M) at points (N, M, 3) (only the geometry trunk and the SDF head run)."""
+        return self._sdf_from_hidden(self.mlp(self._features(trigrid, points)), points)
+
+    def sdf_and_rgb(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
+        """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""
+        h = self.mlp(self._features(trigrid, points))
+        return self._sdf_from_hidden(h, points), torch.sigmoid(self.head_rgb(h))
 
     def sdf_and_normal(
         self, trigrid: Tensor, points: Tensor, create_graph: bool = False
@@ -229,13 +247,13 @@ class Student(nn.Module):
         """A field for :func:`panohair.render.volume.render_rays` (use ``activation=self.sdf2dens``).
 
         trigrid: (N, 3, C, D, H, W). The closure maps points (N, M, 3) to (raw, values) with raw the
-        SDF (N, M) and values {"rgb": (N, M, 3), "hair": (N, M, 1) hair probability}, so the
-        rendered values are the colour image and the soft hair mask.
+        SDF (N, M) and values {"rgb": (N, M, 3)}, so the rendered value is the colour image (labels
+        and orientations are read at surface points, not composited).
         """
 
         def _field(points: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
-            out = self(trigrid, points)
-            return out.sdf, {"rgb": out.rgb, "hair": out.hair_prob[..., None]}
+            sdf, rgb = self.sdf_and_rgb(trigrid, points)
+            return sdf, {"rgb": rgb}
 
         return _field
 

@@ -173,7 +173,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     info = {"beta": float(beta), "hit_share": float(hit.float().mean()),
             "projection_valid": [int(v) for v in stats.get("valid", [])],
             "student_image": image.detach(),
-            "student_hair": out.values["hair"].detach().reshape(n_lat, 1, s, s)}
+            "student_hair": hair_prob.detach().reshape(n_lat, 1, s, s)}
     return terms, info
 
 
@@ -294,7 +294,7 @@ class Trainer:
 
     def image_grid(self) -> Tensor:
         """(3, 2s, 2s) grid of the last step's first view: teacher I⁺ | student render over
-        teacher hair mask | student hair mask (rendered)."""
+        teacher hair mask | student hair probability at its surface points."""
         info = self.last_info
         grey = lambda m: m[0].expand(3, -1, -1)
         top = torch.cat([info["teacher_image"][0], info["student_image"][0]], dim=-1)
