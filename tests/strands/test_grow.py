@@ -41,16 +41,21 @@ def scene():
     scalp = ScalpModel(sv, sf, sv[sf].mean(1)[:, 1] > Y0, np.zeros((len(sv), 2), np.float32),
                        _sphere_scalp().head_sdf, "sphere")
     roots = sample_roots(scalp, field, 1500, seed=0)
-    strands, lengths = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals),
-                                    field, orient)
+    surface = GridField.from_numpy(np.abs(head.sdf), -np.full(3, head.spec.bound), head.spec.spacing)
+    strands, lengths, rise = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals),
+                                          field, orient, surface)
     return {"field": field, "orient": orient, "roots": roots, "strands": strands, "lengths": lengths,
-            "scalp": scalp}
+            "rise": rise, "scalp": scalp, "surface": surface}
 
 
-def _angles(points: np.ndarray) -> np.ndarray:
+def _angles(points: np.ndarray, rise: np.ndarray | None = None) -> np.ndarray:
+    """Angles (degrees) between segments and the meridians, past each strand's rise."""
     seg = points[:, 1:] - points[:, :-1]
     mid = 0.5 * (points[:, 1:] + points[:, :-1])
     ok = np.linalg.norm(seg, axis=-1) > 1e-9
+    if rise is not None:
+        arclength = np.cumsum(np.linalg.norm(seg, axis=-1), axis=1)
+        ok &= arclength > rise[:, None] + 1e-4
     s = seg[ok] / np.linalg.norm(seg[ok], axis=-1, keepdims=True)
     return np.degrees(np.arccos(np.clip(np.abs((s * meridian(mid[ok])).sum(-1)), 0, 1)))
 
@@ -69,9 +74,11 @@ def test_roots_are_on_the_covered_scalp_and_spread_by_area(scene):
 
 
 def test_grown_strands_follow_the_field_stay_inside_and_reach_the_cap_edge(scene):
-    pts = scene["strands"].numpy()
+    pts, rise = scene["strands"].numpy(), scene["rise"].numpy()
     assert pts.shape == (1500, 100, 3)
-    assert np.median(_angles(pts)) < 5.0 and _angles(pts).mean() < 10.0
+    assert np.median(_angles(pts, rise)) < 5.0 and _angles(pts, rise).mean() < 10.0
+    # each rises to a depth between 15 % and 85 % of the hair's thickness (T), then keeps it
+    assert rise.min() > 0.1 * T and rise.max() < 0.9 * T
     rad = np.linalg.norm(pts.reshape(-1, 3), axis=1)
     assert ((rad > R - 2e-3) & (rad < R + T + 2e-3)).mean() > 0.99
     # a strand runs down its meridian to the cap's lower edge: length r·(θ_edge − θ_root)
@@ -86,10 +93,11 @@ def test_grown_strands_follow_the_field_stay_inside_and_reach_the_cap_edge(scene
 
 def test_optimisation_lowers_the_loss_and_keeps_roots(scene):
     pts = scene["strands"]
-    out, hist = optimize_strands(pts, scene["field"], scene["orient"], iterations=15)
+    out, hist = optimize_strands(pts, scene["field"], scene["orient"], scene["surface"], iterations=15)
     assert hist[-1]["loss"] < hist[0]["loss"]
     torch.testing.assert_close(out[:, 0], pts[:, 0])
-    assert _angles(out.numpy()).mean() <= _angles(pts.numpy()).mean() + 0.5
+    rise = scene["rise"].numpy()
+    assert _angles(out.numpy(), rise).mean() <= _angles(pts.numpy(), rise).mean() + 0.5
 
 
 def test_resample_polylines_is_equal_arclength():

@@ -87,40 +87,42 @@ class OrientationField:
             sign = torch.where((v * reference).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(points)
             wt = torch.prod(torch.where(o.bool(), w, 1 - w), dim=-1, keepdim=True)
             out = out + wt * sign * v
-        return F.normalize(out, dim=-1, eps=1e-12)
+        # Off the field's band every corner is zero: keep going straight.
+        empty = out.norm(dim=-1, keepdim=True) < 1e-6
+        return F.normalize(torch.where(empty, reference, out), dim=-1, eps=1e-12)
 
 
 def orientation_field(surface_points: np.ndarray, surface_orientations: np.ndarray, inside: GridField,
-                      spacing: float = 0.0045, k: int = 8, sigma: float = 0.008,
-                      band: float = 0.01) -> OrientationField:
+                      spacing: float = 0.005, k: int = 6, sigma: float = 0.008,
+                      band: float | None = None) -> OrientationField:
     """The orientation field on a lattice over ``inside``'s box (see the module docstring).
 
     surface_points, surface_orientations: (S, 3) the hair surface's vertices and orientations;
-    inside: the hair volume field (negative inside); nodes with G_h < band get a direction (the
-    rest keep the nearest computed node's, so sampling near the boundary is defined).
+    inside: the hair volume field (negative inside); nodes with G_h < band (default: one lattice
+    spacing) get a direction, the others a zero vector (sampling there falls back to the
+    reference direction). The principal direction of each node's structure tensor comes from three
+    power iterations started at its nearest vertex's orientation (the tensor is a sum of a few
+    nearly parallel lines, so this converges at once; it replaces a batched eigendecomposition
+    that cost most of the time).
     """
+    band = spacing if band is None else band
     dims = np.maximum(np.ceil((np.array(inside.shape) - 1) * inside.spacing / spacing).astype(int) + 1, 2)
     origin = inside.origin.cpu().numpy().astype(np.float64)
     axes = [origin[i] + spacing * np.arange(dims[i]) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float32)
     with torch.no_grad():
-        g_h = inside(torch.from_numpy(grid)).numpy()
-    near = g_h < band
-    tree = cKDTree(surface_points)
-    kk = min(k, len(surface_points))
-    dist, idx = tree.query(grid[near], k=kk, workers=-1)
-    if kk == 1:
-        dist, idx = dist[:, None], idx[:, None]
-    o = surface_orientations[idx].astype(np.float64)  # (Q, k, 3)
-    w = np.exp(-0.5 * (dist / sigma) ** 2) + 1e-12
-    tensor = np.einsum("qk,qki,qkj->qij", w, o, o)
-    _, vecs = np.linalg.eigh(tensor)
-    principal = vecs[..., -1]  # eigenvector of the largest eigenvalue
+        near = inside(torch.from_numpy(grid)).numpy() < band
     out = np.zeros((len(grid), 3), np.float32)
-    out[near] = principal
-    if (~near).any() and near.any():
-        # Off the band: the value of the nearest node that has one.
-        _, nn = cKDTree(grid[near]).query(grid[~near], workers=-1)
-        out[~near] = principal[nn]
+    if near.any() and len(surface_points):
+        kk = min(k, len(surface_points))
+        dist, idx = cKDTree(surface_points).query(grid[near], k=kk, workers=-1)
+        dist, idx = dist.reshape(len(dist), kk), idx.reshape(len(idx), kk)
+        o = surface_orientations[idx].astype(np.float32)  # (Q, k, 3)
+        w = (np.exp(-0.5 * (dist / sigma) ** 2) + 1e-12).astype(np.float32)
+        v = o[:, 0]
+        for _ in range(3):  # power iteration on Σ w o oᵀ: v ← Σ w (o·v) o
+            v = np.einsum("qk,qk,qki->qi", w, np.einsum("qki,qi->qk", o, v), o)
+            v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
+        out[near] = v
     vectors = torch.from_numpy(out.reshape(*dims, 3))
     return OrientationField(vectors, torch.from_numpy(origin.astype(np.float32)), float(spacing))

@@ -1,9 +1,10 @@
 """Growing strands from the roots along the orientation field, inside the hair volume.
 
-Each strand starts at its root, lifts off the scalp along the normal, and integrates the line field
-with the midpoint rule at a fixed step. The field has no sign, so the sign is taken from the
-strand's previous heading; the first heading uses the *growth hint* — away from the crown axis and
-down, the way hair falls (root → tip) — plus the scalp normal. After each step a point that left
+Each strand starts at its root, rises along the scalp normal to a random depth in the hair (hair
+lies in layers), and integrates the line field with the midpoint rule at a fixed step, keeping its
+distance to the outer surface. The field has no sign, so the sign is taken from the strand's
+previous heading; the first heading uses the *growth hint* — away from the crown axis and down,
+the way hair falls (root → tip). After each step a point that left
 the hair volume is pulled back along −∇G_h onto the volume's inner side (strands slide along the
 outer surface, as real hair lies under it); a strand stops when that fails to make progress (the
 tip of the hair: the volume ends there), when it turns by more than 60° in one step, or at
@@ -55,49 +56,74 @@ def resample_polylines(poly: Tensor, n_points: int) -> tuple[Tensor, Tensor]:
     return p0 + w * (p1 - p0), length
 
 
+def _exit_distance(volume: GridField, roots: Tensor, normals: Tensor, reach: float) -> Tensor:
+    """Distance (R,) from each root along its normal to where it leaves the hair volume."""
+    h = volume.spacing
+    k = max(2, int(math.ceil(reach / h)))
+    steps = h * torch.arange(1, k + 1, dtype=roots.dtype, device=roots.device)
+    pts = roots[:, None] + steps[None, :, None] * normals[:, None]
+    out = volume(pts.reshape(-1, 3)).reshape(pts.shape[:2]) > 0
+    first = torch.where(out.any(1), out.float().argmax(1), torch.full_like(out[:, 0], k - 1, dtype=torch.long))
+    return steps[first] - h
+
+
 @torch.no_grad()
 def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation: OrientationField,
-                 n_points: int = 100, step: float = 0.002, max_length: float = 0.7,
-                 lift: float = 0.5, min_progress: float = 0.5) -> tuple[Tensor, Tensor]:
-    """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), and their
-    lengths (R,). ``lift``: weight of the scalp normal in the first heading; ``min_progress``: the
-    share of a step a pulled-back point must still advance for the strand to go on."""
+                 surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
+                 max_length: float = 0.7, depth_range: tuple[float, float] = (0.15, 0.85),
+                 min_progress: float = 0.5, seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
+    """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), their lengths
+    (R,) and the length of their first part (R,), the rise from the scalp along the normal (the
+    hair-like part, which follows the field, starts there).
+
+    Hair lies in layers parallel to its outer surface: each strand rises from its root along the
+    scalp normal to a random fraction (``depth_range``) of the hair's local thickness, then keeps
+    that distance to the outer surface (``surface``: the unsigned distance to the head-and-hair
+    surface; one Newton step per step) while it follows the field. Without ``surface`` it keeps
+    its start height only through the volume's pull-back. ``min_progress``: the share of a step a
+    pulled-back point must still advance for the strand to go on.
+    """
     r = roots.shape[0]
+    g = torch.Generator(device="cpu").manual_seed(seed)
+    thickness = _exit_distance(volume, roots, normals, reach=0.08)
+    frac = depth_range[0] + (depth_range[1] - depth_range[0]) * torch.rand(r, generator=g).to(roots)
+    start = roots + (frac * thickness)[:, None] * normals
+    keep_depth = surface(start) if surface is not None else None
     steps = max(2, int(math.ceil(max_length / step)))
-    poly = roots.new_zeros(r, steps + 1, 3)
+    poly = roots.new_zeros(r, steps + 2, 3)
     poly[:, 0] = roots
-    p = roots.clone()
-    hint = growth_hint(roots)
-    o0 = orientation(roots + 2 * step * normals, hint)
-    heading = F.normalize(o0 + lift * normals, dim=-1)
+    poly[:, 1] = start
+    p = start.clone()
+    heading = orientation(p, growth_hint(p))
     active = torch.ones(r, dtype=torch.bool, device=roots.device)
-    for i in range(1, steps + 1):
+    for i in range(2, steps + 2):
         if not active.any():
             poly[:, i:] = p[:, None]
             break
         idx = active.nonzero().squeeze(-1)
         pa, ha = p[idx], heading[idx]
         d1 = orientation(pa, ha)
-        mid = pa + 0.5 * step * d1
-        d2 = orientation(mid, d1)
-        if i <= 3:  # leave the scalp first: the field is tangent to it
-            d2 = F.normalize(d2 + lift * normals[idx], dim=-1)
+        d2 = orientation(pa + 0.5 * step * d1, d1)
         nxt = pa + step * d2
-        g = volume(nxt)
-        out = g > 0
+        if keep_depth is not None:
+            d = surface(nxt) - keep_depth[idx]
+            grad = surface.gradient(nxt)
+            nxt = nxt - (d / grad.pow(2).sum(-1).clamp_min(1e-6))[:, None] * grad
+        gv = volume(nxt)
+        out = gv > 0
         if out.any():
             grad = volume.gradient(nxt[out])
             # one Newton step onto the boundary, then a tenth of a voxel inward
-            fix = (g[out] + 0.1 * volume.spacing) / grad.pow(2).sum(-1).clamp_min(1e-12)
+            fix = (gv[out] + 0.1 * volume.spacing) / grad.pow(2).sum(-1).clamp_min(1e-12)
             nxt[out] = nxt[out] - fix[:, None] * grad
         moved = nxt - pa
         advance = (moved * ha).sum(-1)
         turned = F.cosine_similarity(moved, ha, dim=-1) < math.cos(math.radians(60.0))
-        stop = (volume(nxt) > 0) | (advance < min_progress * step) | (turned & (i > 3))
+        stop = (volume(nxt) > 0) | (advance < min_progress * step) | turned
         keep = ~stop
-        new_p = torch.where(keep[:, None], nxt, pa)
-        p[idx] = new_p
+        p[idx] = torch.where(keep[:, None], nxt, pa)
         heading[idx] = torch.where(keep[:, None], F.normalize(moved, dim=-1), ha)
         active[idx[stop]] = False
         poly[:, i] = p
-    return resample_polylines(poly, n_points)
+    points, lengths = resample_polylines(poly, n_points)
+    return points, lengths, (start - roots).norm(dim=-1)

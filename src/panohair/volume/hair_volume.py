@@ -136,7 +136,8 @@ def hair_volume_field(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08,
     t3 = time.perf_counter()
     out = np.maximum(sdf, h).astype(np.float32)
     out[idx] = np.maximum.reduce([sdf[idx], walls_f, bottom_f, head_inside])
-    stats = {"hair_vertices": int(is_hair.sum()), "crop": list(out.shape), "coarse_stride": stride,
+    stats = {"hair_vertices": int(is_hair.sum()), "crop": list(out.shape), "crop_start": [sx.start, sy.start, sz.start],
+             "coarse_stride": stride,
              "near_voxels": len(pts), "distance_seconds": t2 - t0, "scalp_sdf_seconds": t3 - t2}
     return out, origin, stats
 
