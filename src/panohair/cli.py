@@ -48,6 +48,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.extract.pipeline:run",
         "latent to head mesh, hair surface and closed hair volume (PLY)",
     ),
+    "grow": Command(
+        config.GrowConfig,
+        "panohair.strands.pipeline:run",
+        "latent to hair volume and strands (.hair, USD, PLY)",
+    ),
     "eval": Command(
         config.EvalConfig,
         "panohair.eval.evaluate:run",

@@ -141,3 +141,31 @@ class ExtractConfig:
     """Evaluate the SDF on every grid point (the reference path) instead of coarse-to-fine."""
     device: str = "cpu"
     """Torch device."""
+
+
+@dataclass
+class GrowConfig:
+    """Latent → hair volume → strands: roots on the covered scalp, growth along the predicted
+    orientations, optimisation. Writes the meshes of ``extract`` plus DIR/strands.hair,
+    DIR/strands.usdc, DIR/strands.ply and DIR/report.json."""
+
+    seed: int = 0
+    """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    out: Path = Path("out/grow")
+    """Output folder."""
+    strands: int = 10000
+    """Number of strands (1 to 100000)."""
+    points: int = 100
+    """Points per strand (2 to 1000)."""
+    resolution: int = 512
+    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
+    checkpoint: Path | None = None
+    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    flame: Path | None = None
+    """A FLAME model file (generic_model.pkl) as the scalp model instead of the procedural head."""
+    flame_masks: Path | None = None
+    """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
+    depth: float = 0.08
+    """Extrusion depth of the hair surface toward the scalp (world units)."""
+    device: str = "cpu"
+    """Torch device."""

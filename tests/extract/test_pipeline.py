@@ -17,6 +17,9 @@ from panohair.student.model import Student, StudentConfig
 def student_checkpoint(tmp_path_factory):
     torch.manual_seed(0)
     model = Student(StudentConfig(hidden=32))
+    with torch.no_grad():  # every point hair: a random student then still has a hair volume
+        model.head_hair.weight.zero_()
+        model.head_hair.bias.fill_(5.0)
     path = tmp_path_factory.mktemp("ckpt") / "student"
     save_checkpoint(path, {f"student.{k}": v for k, v in model.state_dict().items()},
                     {"kind": "panohair-student", "student": model.config_dict()})
@@ -37,8 +40,7 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     vv, vf, _ = read_ply(out / "hair_volume.ply")
     report = json.loads((out / "report.json").read_text())
     assert report["hair_volume"]["faces"] == len(vf)
-    if len(vf):  # a random student's labels may leave no hair; when there is a volume it is closed
-        assert is_watertight(vf) and is_manifold(vf, len(vv))
+    assert len(vf) and is_watertight(vf) and is_manifold(vf, len(vv))
     for stage in ("trigrid", "sdf_grid", "marching_cubes", "vertex_attributes", "hair_surface", "hair_volume"):
         assert stage in report["timings_seconds"]
     assert not list(out.glob("*.tmp*"))  # nothing half-written left behind

@@ -91,41 +91,68 @@ def write_extraction(result: Extraction, out: Path) -> dict:
     }
 
 
-def run(cfg: ExtractConfig) -> None:
-    """``panohair extract``."""
+@dataclass
+class ExtractionSetup:
+    """What every extraction of a run shares: the student, the teacher, the scalp model, the grid."""
+
+    model: Student
+    teacher: object
+    scalp: ScalpModel
+    spec: GridSpec
+    depth: float
+    sparse: bool
+    device: torch.device
+    seconds: float
+
+
+def setup_extraction(resolution: int = 512, checkpoint: Path | None = None, flame: Path | None = None,
+                     flame_masks: Path | None = None, depth: float = 0.08, device: str = "cpu",
+                     sparse: bool = True) -> ExtractionSetup:
+    """Validate the options and load everything (all bad input fails here, before any work)."""
     from panohair.eval.evaluate import load_student
-    from panohair.teachers.synthetic.params import latent_from_seed
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
 
-    spec = GridSpec(cfg.resolution, 0.75)  # validates the resolution
-    require(cfg.depth > 0, f"--depth {cfg.depth} must be positive")
-    device = resolve_device(cfg.device)
     t0 = time.perf_counter()
-    scalp = scalp_model(cfg.flame, cfg.flame_masks)
-    model, _ = load_student(cfg.checkpoint, device)
+    spec = GridSpec(resolution, 0.75)  # validates the resolution
+    require(depth > 0, f"--depth {depth} must be positive")
+    dev = resolve_device(device)
+    scalp = scalp_model(flame, flame_masks)
+    model, _ = load_student(checkpoint, dev)
     model.eval()
-    teacher = SyntheticTeacher(device=device)
-    z = latent_from_seed(cfg.seed).to(device)
-    t_setup = time.perf_counter() - t0
+    teacher = SyntheticTeacher(device=dev)
+    return ExtractionSetup(model, teacher, scalp, spec, depth, sparse, dev, time.perf_counter() - t0)
+
+
+def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
+    """Extract seed's latent. Returns the extraction and its timings (tri-grid and every stage)."""
+    from panohair.teachers.synthetic.params import latent_from_seed
+
+    z = latent_from_seed(seed).to(setup.device)
+    t = time.perf_counter()
+    with torch.no_grad():
+        trigrid = setup.teacher.trigrid(z)
+    t_trigrid = time.perf_counter() - t
+    result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth)
+    return result, {"trigrid": t_trigrid, **result.timings}
+
+
+def run(cfg: ExtractConfig) -> None:
+    """``panohair extract``."""
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
+                             sparse=not cfg.dense)
     with progress_bar() as bar:
-        task = bar.add_task("extract", total=4, status="tri-grid")
-        t = time.perf_counter()
-        with torch.no_grad():
-            trigrid = teacher.trigrid(z)
-        t_trigrid = time.perf_counter() - t
-        bar.update(task, completed=1, status="sdf grid")
-        result = extract_latent(model, trigrid, scalp, spec, sparse=not cfg.dense, depth=cfg.depth)
-        bar.update(task, completed=3, status="writing")
+        task = bar.add_task("extract", total=2, status="extracting")
+        result, timings = extract_seed(setup, cfg.seed)
+        bar.update(task, completed=1, status="writing")
         counts = write_extraction(result, cfg.out)
-        bar.update(task, completed=4, status="done")
-    timings = {"setup": t_setup, "trigrid": t_trigrid, **result.timings}
-    latent_to_volume = sum(v for k, v in timings.items() if k != "setup")
+        bar.update(task, completed=2, status="done")
+    latent_to_volume = sum(timings.values())
+    timings = {"setup": setup.seconds, **timings}
     report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
-              "scalp": {"model": scalp.name, "universal_fit": scalp.fit},
+              "scalp": {"model": result.scalp.name, "universal_fit": result.scalp.fit},
               "grid_evaluations": result.head.stats["grid_evaluations"],
               "timings_seconds": {k: round(v, 3) for k, v in timings.items()},
               "latent_to_hair_volume_seconds": round(latent_to_volume, 3), **counts}
     write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
     print(json.dumps({"out": str(cfg.out), "latent_to_hair_volume_seconds": report["latent_to_hair_volume_seconds"],
                       "hair_volume": counts["hair_volume"]}))
-

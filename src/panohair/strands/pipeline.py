@@ -20,7 +20,10 @@ from panohair.strands.grow import grow_strands
 from panohair.strands.optimize import optimize_strands
 from panohair.strands.roots import Roots, sample_roots
 
-__all__ = ["GrownStrands", "strand_fields", "grow_from_extraction"]
+__all__ = ["GrownStrands", "grow_from_extraction", "run", "strand_fields", "strand_file_object", "write_strand_files"]
+
+STRAND_FILES = ("strands.hair", "strands.usdc", "strands.ply")
+"""What ``grow`` and ``generate`` write: Cem Yuksel's .hair, USD BasisCurves, PLY polylines."""
 
 
 @dataclass
@@ -72,3 +75,68 @@ def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 10
     timings["optimize"] = time.perf_counter() - t
     lengths = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1).sum(-1)
     return GrownStrands(pts.numpy(), roots, lengths.numpy(), rise.numpy(), timings, history)
+
+
+def strand_file_object(grown: GrownStrands, root_width: float | None = None, tip_share: float = 0.3):
+    """:class:`panohair.io.strands.Strands` of grown strands, widths tapering from the root (full
+    width, default a physical 80 µm) to ``tip_share`` of it at the tip, one colour per strand
+    (a neutral brown; the student's colour is not sampled)."""
+    from panohair.io.strands import DEFAULT_STRAND_WIDTH, Strands
+
+    w0 = DEFAULT_STRAND_WIDTH if root_width is None else root_width
+    r, n, _ = grown.points.shape
+    taper = np.linspace(1.0, tip_share, max(n, 1), dtype=np.float32)
+    widths = np.broadcast_to(w0 * taper, (r, n)).astype(np.float32)
+    colors = np.broadcast_to(np.array([0.23, 0.15, 0.09], np.float32), (r, 3)).copy()
+    return Strands.from_array(grown.points.astype(np.float32), widths=widths, colors=colors)
+
+
+def write_strand_files(grown: GrownStrands, out) -> list[str]:
+    """Write :data:`STRAND_FILES` into ``out`` (atomically); returns their names."""
+    from pathlib import Path
+
+    from panohair.io.strands import write_strands
+
+    strands = strand_file_object(grown)
+    for name in STRAND_FILES:
+        write_strands(Path(out) / name, strands)
+    return list(STRAND_FILES)
+
+
+def run(cfg) -> None:
+    """``panohair grow``: extraction, then strands; writes the meshes, the strand files and
+    report.json."""
+    import json
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from panohair.errors import require
+    from panohair.extract.pipeline import (
+        extract_seed,
+        setup_extraction,
+        write_extraction,
+    )
+    from panohair.io.atomic import write_text
+    from panohair.progress import progress_bar
+
+    require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
+    require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
+
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device)
+    with progress_bar() as bar:
+        task = bar.add_task("grow", total=3, status="extracting")
+        ex, extract_timings = extract_seed(setup, cfg.seed)
+        bar.update(task, completed=1, status="strands")
+        grown = grow_from_extraction(ex, count=cfg.strands, n_points=cfg.points, seed=cfg.seed)
+        bar.update(task, completed=2, status="writing")
+        counts = write_extraction(ex, cfg.out)
+        files = write_strand_files(grown, cfg.out) if len(grown.points) else []
+        bar.update(task, completed=3, status="done")
+    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
+              "timings_seconds": {k: round(v, 3) for k, v in
+                                  {"setup": setup.seconds, **extract_timings, **grown.timings}.items()},
+              "strands": {"count": len(grown.points), "points_per_strand": cfg.points, "files": files,
+                          "length_median": float(np.median(grown.lengths)) if len(grown.lengths) else 0.0},
+              **counts}
+    write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
+    print(json.dumps({"out": str(cfg.out), "strands": len(grown.points), "files": files}))
