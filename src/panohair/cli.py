@@ -43,6 +43,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.train.trainer:run",
         "distil a student from the teacher (single process, or under torchrun)",
     ),
+    "generate": Command(
+        config.GenerateConfig,
+        "panohair.generate:run",
+        "the main job: head, hair volume, strands, previews and a report for one latent",
+    ),
     "extract": Command(
         config.ExtractConfig,
         "panohair.extract.pipeline:run",

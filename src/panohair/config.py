@@ -169,3 +169,36 @@ class GrowConfig:
     """Extrusion depth of the hair surface toward the scalp (world units)."""
     device: str = "cpu"
     """Torch device."""
+
+
+@dataclass
+class GenerateConfig:
+    """The main job: latent → head mesh (per-vertex hair label and orientation), hair surface,
+    closed hair volume, strands and previews. Writes DIR/head.ply, DIR/hair_surface.ply,
+    DIR/hair_volume.ply, DIR/strands.hair, DIR/strands.usdc, DIR/strands.ply, DIR/previews/*.png
+    and DIR/report.json (timings per stage, counts, settings)."""
+
+    seed: int = 0
+    """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    out: Path = Path("out/generate")
+    """Output folder."""
+    teacher: str = "synthetic"
+    """Teacher: synthetic (the embedded default)."""
+    strands: int = 10000
+    """Number of strands (1 to 100000)."""
+    points: int = 100
+    """Points per strand (2 to 1000)."""
+    resolution: int = 512
+    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
+    checkpoint: Path | None = None
+    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    flame: Path | None = None
+    """A FLAME model file (generic_model.pkl) as the scalp model instead of the procedural head."""
+    flame_masks: Path | None = None
+    """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
+    depth: float = 0.08
+    """Extrusion depth of the hair surface toward the scalp (world units)."""
+    preview_resolution: int = 256
+    """Size of each preview view in pixels."""
+    device: str = "cpu"
+    """Torch device."""

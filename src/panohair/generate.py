@@ -1,0 +1,115 @@
+"""``panohair generate``: the main job. Latent → head, hair surface, hair volume, strands, previews.
+
+Writes DIR/head.ply, hair_surface.ply, hair_volume.ply (extract), strands.hair, strands.usdc,
+strands.ply (grow), previews/*.png and report.json (timings per stage, counts, settings).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from panohair.config import GenerateConfig
+from panohair.errors import require
+from panohair.extract.pipeline import (
+    Extraction,
+    extract_seed,
+    setup_extraction,
+    write_extraction,
+)
+from panohair.io.atomic import ensure_dir, write_text
+from panohair.io.images import contact_sheet, save_png
+from panohair.progress import progress_bar
+from panohair.strands.pipeline import (
+    GrownStrands,
+    grow_from_extraction,
+    write_strand_files,
+)
+
+__all__ = ["run", "write_previews"]
+
+HAIR_COLOUR = np.array([0.55, 0.33, 0.18], np.float32)
+
+
+def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor, model, trigrid: torch.Tensor,
+                   out: Path, resolution: int = 256, views: int = 4) -> list[str]:
+    """PNG contact sheets (one row of ``views`` views each) in out/previews; returns their names."""
+    from panohair.geometry.projection import with_legend
+    from panohair.viewer.previews import (
+        orientation_colours,
+        preview_cameras,
+        render_mesh,
+        render_strands,
+    )
+
+    folder = ensure_dir(Path(out) / "previews")
+    cams = preview_cameras(views)
+    head = ex.head
+    with torch.no_grad():
+        teacher_imgs = teacher.render(z.expand(views, -1), cams, resolution, gabor=False).image
+        rgb = model(trigrid, torch.from_numpy(head.vertices)[None].to(trigrid)).rgb[0].cpu().numpy()
+    hair = head.hair >= 0.5
+    mask_col = np.where(hair[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
+    sheets = {
+        "teacher.png": [teacher_imgs[i] for i in range(views)],
+        "student_views.png": [render_mesh(head.vertices, head.faces, c, resolution, colours=rgb) for c in cams],
+        "hair_mask.png": [render_mesh(head.vertices, head.faces, c, resolution, colours=mask_col) for c in cams],
+        "orientation.png": [with_legend(torch.from_numpy(render_mesh(
+            head.vertices, head.faces, c, resolution,
+            colours=orientation_colours(head.vertices, head.orientation, c, head.hair)))).numpy() for c in cams],
+        "head_mesh.png": [render_mesh(head.vertices, head.faces, c, resolution) for c in cams],
+        "hair_volume.png": [render_mesh(ex.volume.vertices, ex.volume.faces, c, resolution,
+                                        colours=np.tile(HAIR_COLOUR, (len(ex.volume.vertices), 1))) for c in cams],
+        "strands.png": [render_strands(grown.points, c, resolution, head=(ex.scalp.vertices, ex.scalp.faces)) for c in cams],
+    }
+    for name, tiles in sheets.items():
+        save_png(folder / name, contact_sheet(tiles, views))
+    return [f"previews/{n}" for n in sheets]
+
+
+def run(cfg: GenerateConfig) -> None:
+    """``panohair generate``."""
+    from panohair.teachers.synthetic.params import latent_from_seed
+
+    require(cfg.teacher == "synthetic", f"unknown teacher {cfg.teacher!r}: this build has 'synthetic' "
+            "(the PanoHead teacher is not wired into generate yet)")
+    require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
+    require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
+    require(64 <= cfg.preview_resolution <= 1024, f"--preview-resolution {cfg.preview_resolution} is out of range [64, 1024]")
+    ensure_dir(cfg.out)
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device)
+    t_all = time.perf_counter()
+    with progress_bar() as bar:
+        task = bar.add_task("generate", total=4, status="head and hair volume")
+        ex, timings = extract_seed(setup, cfg.seed)
+        bar.update(task, completed=1, status="strands")
+        grown = grow_from_extraction(ex, count=cfg.strands, n_points=cfg.points, seed=cfg.seed)
+        timings.update(grown.timings)
+        bar.update(task, completed=2, status="writing meshes and strands")
+        t = time.perf_counter()
+        counts = write_extraction(ex, cfg.out)
+        files = write_strand_files(grown, cfg.out) if len(grown.points) else []
+        timings["write"] = time.perf_counter() - t
+        bar.update(task, completed=3, status="previews")
+        t = time.perf_counter()
+        z = latent_from_seed(cfg.seed).to(setup.device)
+        with torch.no_grad():
+            trigrid = setup.teacher.trigrid(z)
+        previews = write_previews(ex, grown, setup.teacher, z, setup.model, trigrid, cfg.out, cfg.preview_resolution)
+        timings["previews"] = time.perf_counter() - t
+        bar.update(task, completed=4, status="done")
+    total = time.perf_counter() - t_all
+    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
+              "scalp": {"model": ex.scalp.name, "universal_fit": ex.scalp.fit},
+              "timings_seconds": {"setup": round(setup.seconds, 3), **{k: round(v, 3) for k, v in timings.items()}},
+              "total_seconds": round(total + setup.seconds, 3),
+              "strands": {"count": len(grown.points), "points_per_strand": cfg.points, "files": files,
+                          "length_median": float(np.median(grown.lengths)) if len(grown.lengths) else 0.0},
+              "previews": previews, **counts}
+    write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
+    print(json.dumps({"out": str(cfg.out), "total_seconds": report["total_seconds"], "strands": len(grown.points)}))

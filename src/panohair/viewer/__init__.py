@@ -1,0 +1,1 @@
+"""Previews (PNG) and the web viewer."""
