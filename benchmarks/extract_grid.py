@@ -7,6 +7,8 @@
 Shapes, over [-bound, bound]³ (default [-0.75, 0.75]³):
   head     an analytic head-like SDF: cranium, face, nose, ears and a neck leaving the grid
            through the bottom, joined by polynomial smooth-min (k = 0.04).
+  trained  a trained student (``--checkpoint``, default the shipped one) over the synthetic
+           teacher's tri-grid of latent ``--seed``.
   student  the student MLP (``Student(StudentConfig())``, seed 0) over a tri-grid
            (1, 3, 32, 3, 256, 256) of N(0, 0.1²) features. At geometric initialisation its SDF
            is a sphere whatever the features; ``--perturb σ`` draws the SDF head's weights from
@@ -65,9 +67,19 @@ def head_sdf(p):
     return _smin(d, neck, 0.06)
 
 
-def _build(shape: str, device: torch.device, perturb: float):
+def _build(shape: str, device: torch.device, perturb: float, checkpoint: str | None = None, seed: int = 1000):
     if shape == "head":
         return head_sdf
+    if shape == "trained":
+        from panohair.eval.evaluate import load_student
+        from panohair.teachers.synthetic.params import latent_from_seed
+        from panohair.teachers.synthetic.teacher import SyntheticTeacher
+
+        model, _ = load_student(checkpoint, device)
+        model.eval()
+        with torch.no_grad():
+            trigrid = SyntheticTeacher(device=device).trigrid(latent_from_seed(seed).to(device))
+        return lambda p: model.sdf(trigrid, p)
     if shape == "student":
         from panohair.student.model import Student, StudentConfig
 
@@ -80,10 +92,11 @@ def _build(shape: str, device: torch.device, perturb: float):
         g = torch.Generator().manual_seed(2)
         trigrid = (0.1 * torch.randn(1, 3, 32, 3, 256, 256, generator=g)).to(device)
         return lambda p: model.sdf(trigrid, p)
-    raise SystemExit(f"unknown shape {shape!r} (use head or student)")
+    raise SystemExit(f"unknown shape {shape!r} (use head, student or trained)")
 
 
-def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, threads, perturb, queue):
+def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, threads, perturb, checkpoint,
+           seed, queue):
     if threads:
         torch.set_num_threads(threads)
     from panohair.extract.grid import (
@@ -94,7 +107,7 @@ def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, 
     )
 
     dev = torch.device(device)
-    fn = CountingSDF(_build(shape, dev, perturb))
+    fn = CountingSDF(_build(shape, dev, perturb, checkpoint, seed))
     spec = GridSpec(resolution, bound)
     base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t0 = time.perf_counter()
@@ -115,7 +128,7 @@ def _run(ctx, tmp, mode, shape, args):
     queue = ctx.Queue()
     proc = ctx.Process(target=_child, args=(path, shape, mode, args.resolution, args.bound, args.coarse,
                                             args.margin, args.chunk, args.device, args.threads,
-                                            args.perturb, queue))
+                                            args.perturb, args.checkpoint, args.seed, queue))
     proc.start()
     result = queue.get()
     proc.join()
@@ -140,6 +153,8 @@ def main() -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch threads in each child (0: torch's default)")
     ap.add_argument("--perturb", type=float, default=0.0)
+    ap.add_argument("--checkpoint", default=None, help="student checkpoint for the 'trained' shape (default: shipped)")
+    ap.add_argument("--seed", type=int, default=1000, help="latent seed for the 'trained' shape")
     args = ap.parse_args()
 
     from panohair.extract.grid import GridSpec, surface_agreement
@@ -154,6 +169,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="extract_grid_") as tmp:
         for shape in [s.strip() for s in args.shapes.split(",") if s.strip()]:
             label = "analytic head" if shape == "head" else (
+                f"trained student, seed {args.seed}" if shape == "trained" else
                 "student MLP, geometric init" if args.perturb == 0 else f"student MLP, perturb {args.perturb:g}")
             sp = _run(ctx, tmp, "sparse", shape, args)
             de = _run(ctx, tmp, "dense", shape, args)

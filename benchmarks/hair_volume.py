@@ -1,0 +1,133 @@
+"""Latent → closed hair volume: seconds, peak memory, agreement with the teacher's true hair volume.
+
+    .venv/bin/python benchmarks/hair_volume.py [--seeds 1000-1099] [--resolution 512]
+        [--checkpoint C] [--truth-fields] [--threads 0]
+
+For each seed: the synthetic teacher's tri-grid, the student's SDF on the sparse grid, marching
+cubes, labels and orientations at the vertices, the hair surface and the hair volume (the same
+stages as ``panohair extract``, timed per stage). The volume's voxels are compared with the true
+hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and the mesh is checked
+watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
+labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
+on their own). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
+
+Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
+reference path), and the line reports the sparse/dense ratio of seconds and evaluations
+(``--no-dense-baseline`` skips it: at 512³ it takes minutes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+
+import numpy as np
+import torch
+
+
+def _truth_occupancy(heads, vol) -> np.ndarray:
+    occ = vol.occupancy()
+    axes = [vol.origin[i] + vol.spacing * np.arange(n) for i, n in enumerate(occ.shape)]
+    out = np.zeros(occ.shape, bool)
+    xs = torch.from_numpy(axes[0].astype(np.float32))
+    yy, zz = np.meshgrid(axes[1], axes[2], indexing="ij")
+    yz = torch.from_numpy(np.stack([yy, zz], -1).reshape(-1, 2).astype(np.float32))
+    with torch.no_grad():
+        for i, x in enumerate(xs):  # one x-slab at a time: bounded memory
+            p = torch.cat([x.expand(len(yz), 1), yz], 1)[None]
+            head, hair = heads.sdf_parts(p)
+            out[i] = (torch.maximum(hair, -head)[0] < 0).reshape(occ.shape[1:]).numpy()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1000-1099")
+    ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--truth-fields", action="store_true")
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--json", default=None, help="also write the per-seed rows here")
+    ap.add_argument("--no-dense-baseline", action="store_true")
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    from panohair.eval.evaluate import parse_seeds
+    from panohair.extract.grid import GridSpec, sparse_sdf_grid
+    from panohair.extract.hair_surface import hair_surface
+    from panohair.extract.head import HeadMesh
+    from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
+    from panohair.extract.pipeline import extract_seed, setup_extraction
+    from panohair.teachers.synthetic.fields import SyntheticHeads
+    from panohair.volume.hair_volume import hair_volume
+
+    seeds = parse_seeds(args.seeds)
+    setup = None if args.truth_fields else setup_extraction(args.resolution, args.checkpoint)
+    spec = GridSpec(args.resolution, 0.75)
+    rows = []
+    for seed in seeds:
+        heads = SyntheticHeads.from_seed(seed)
+        t0 = time.perf_counter()
+        if args.truth_fields:
+            from panohair.volume.scalp import procedural_scalp
+
+            grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
+            v, f = marching_cubes(grid, spec.bound)
+            with torch.no_grad():
+                lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
+            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, {"grid_evaluations": gstats["evaluations"]})
+            vol = hair_volume(head, procedural_scalp())
+            timings = {"total": time.perf_counter() - t0}
+            evaluations = gstats["evaluations"]
+            hair_surface(v, f, lab, np.tile([[0, 1, 0]], (len(v), 1)).astype(np.float32))
+        else:
+            ex, timings = extract_seed(setup, seed)
+            vol = ex.volume
+            evaluations = ex.head.stats["grid_evaluations"]
+            timings = {**timings, "total": sum(timings.values())}
+        occ = vol.occupancy()
+        truth = _truth_occupancy(heads, vol) if occ.size else np.zeros(0, bool)
+        union = (occ | truth).sum()
+        iou = float((occ & truth).sum() / union) if union else 0.0
+        closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
+        row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
+               "seconds": round(timings["total"], 3), "evaluations": int(evaluations),
+               "timings": {k: round(v, 3) for k, v in timings.items()}}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    baseline = ""
+    if not args.no_dense_baseline:
+        if args.truth_fields:
+            from panohair.extract.grid import dense_sdf_grid
+
+            t0 = time.perf_counter()
+            dense_sdf_grid(lambda p: SyntheticHeads.from_seed(seeds[0]).sdf(p), spec)
+            dense_s, dense_evals = time.perf_counter() - t0, args.resolution ** 3
+            sparse_s = rows[0]["seconds"]
+        else:
+            dense_setup = setup_extraction(args.resolution, args.checkpoint, sparse=False)
+            _, dt = extract_seed(dense_setup, seeds[0])
+            dense_s, dense_evals = sum(dt.values()), args.resolution ** 3
+            sparse_s = rows[0]["seconds"]
+        what_dense = "the dense grid alone" if args.truth_fields else "the dense grid"
+        baseline = (f"; seed {seeds[0]} with {what_dense}: {dense_s:.1f} s vs {sparse_s:.1f} s sparse "
+                    f"({dense_s / sparse_s:.1f}x), {dense_evals:.2e} vs {rows[0]['evaluations']:.2e} evaluations "
+                    f"({dense_evals / rows[0]['evaluations']:.0f}x fewer)")
+    ious = np.array([r["iou"] for r in rows])
+    secs = np.array([r["seconds"] for r in rows])
+    what = "exact teacher fields" if args.truth_fields else "student"
+    print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
+          f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
+          f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
+          f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
