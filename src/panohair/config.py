@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import tyro
+
 
 @dataclass
 class AnalyticPreviewConfig:
@@ -113,6 +115,13 @@ class EvalConfig:
     """Render size of the evaluation views."""
     cache: Path | None = None
     """Teacher-output cache folder (default $PANOHAIR_CACHE or ~/.cache/panohair)."""
+    ablation: bool = False
+    """Train the paper's four loss settings (multi/single-view L_proj × with/without L_tan) for
+    --ablation-steps each (into DIR/ablation/, resumable) and evaluate them; prints the paper's table."""
+    ablation_steps: int = 200
+    """Training steps per ablation setting (a reduced budget)."""
+    ablation_seed: int = 0
+    """Training seed of the ablation runs."""
     device: str = "cpu"
     """Torch device."""
 
@@ -202,3 +211,16 @@ class GenerateConfig:
     """Size of each preview view in pixels."""
     device: str = "cpu"
     """Torch device."""
+
+
+@dataclass
+class ConvertPanoHeadConfig:
+    """Convert an official PanoHead checkpoint (.pkl) to safetensors + JSON, safely: the pickle is
+    read by a restricted unpickler that never runs code from the file (the embedded module source
+    is only hashed) and refuses every global outside an allow-list. Writes OUT.safetensors and
+    OUT.json (G_ema's weights, its configuration, and the source file's SHA-256)."""
+
+    checkpoint: tyro.conf.Positional[Path]
+    """The official checkpoint, e.g. easy-khair-180-gpc0.8-trans10-025000.pkl."""
+    out: tyro.conf.Positional[Path]
+    """Output name (.safetensors is appended when missing), or an existing folder."""

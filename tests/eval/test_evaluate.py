@@ -40,3 +40,20 @@ def test_eval_bad_input(tmp_path, capsys):
     assert main(["eval", "--seeds", "x-y", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(": error: " in line for line in err)
+
+
+def test_ablation_trains_and_tables_the_four_settings(tmp_path):
+    from panohair.config import EvalConfig
+    from panohair.eval.evaluate import run_ablation
+
+    cfg = EvalConfig(out=tmp_path, seeds="1000", views=1, resolution=64, ablation=True, ablation_steps=1)
+    small = {"student_resolution": 16, "teacher_resolution": 64, "coarse_samples": 16, "fine_samples": 8,
+             "hidden": 16, "log_every": 1}
+    teacher = SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))
+    report = run_ablation(cfg, [1000], "cpu", tmp_path / "cache", tmp_path, teacher=teacher, train_overrides=small)
+    assert len(report["settings"]) == 4
+    table = (tmp_path / "ablation.md").read_text().splitlines()
+    assert len(table) == 6 and table[2].startswith("| Multi-view | ✓") and table[5].startswith("| Single-view | ✗")
+    saved = json.loads((tmp_path / "ablation" / "single_view_no_l_tan" / "checkpoint.json").read_text())
+    train = saved.get("meta", saved)["train"]
+    assert train["single_view"] == "True" and train["tangential"] == "False"

@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
 
@@ -169,12 +170,75 @@ def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: 
     return figures, rows
 
 
+ABLATIONS = (
+    # (name, multi-view L_proj, L_tan) in the paper's table order (tab:ablloss)
+    ("Multi-view, L_tan", True, True),
+    ("Multi-view, no L_tan", True, False),
+    ("Single-view, L_tan", False, True),
+    ("Single-view, no L_tan", False, False),
+)
+
+
+def ablation_table(results: Mapping[str, EvalFigures]) -> str:
+    """The paper's ablation table (tab:ablloss): one row per setting, L_tan and L_proj (rad)."""
+    lines = ["| Loss | L_tan used | L_proj | L_tan ↓ | L_proj (rad) ↓ |", "|:--|:-:|:-:|--:|--:|"]
+    for name, multi, tangential in ABLATIONS:
+        f = results.get(name)
+        if f is None:
+            continue
+        fmt = lambda v: "–" if v is None else f"{v:.3f}"
+        lines.append(f"| {'Multi-view' if multi else 'Single-view'} | {'✓' if tangential else '✗'} | ✓ | "
+                     f"{fmt(f.l_tan)} | {fmt(f.l_proj)} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_ablation(cfg: EvalConfig, seeds: list[int], device, cache: Path, out: Path, teacher=None,
+                 train_overrides: Mapping | None = None) -> dict:
+    """Train the four ablation settings at ``cfg.ablation_steps`` each (the shipped training
+    configuration otherwise, or ``train_overrides``) and evaluate them."""
+    from dataclasses import replace
+
+    from panohair.config import TrainConfig
+    from panohair.teachers.synthetic.teacher import SyntheticTeacher
+    from panohair.train.trainer import Trainer
+
+    teacher = SyntheticTeacher(device=device) if teacher is None else teacher
+    results, report = {}, {"command": "eval --ablation", "config": {k: str(v) for k, v in asdict(cfg).items()},
+                           "settings": {}}
+    for name, multi, tangential in ABLATIONS:
+        slug = name.lower().replace(", ", "_").replace(" ", "_").replace("-", "_")
+        tcfg = TrainConfig(out=out / "ablation" / slug, steps=cfg.ablation_steps, single_view=not multi,
+                           tangential=tangential, seed=cfg.ablation_seed, device=str(device),
+                           checkpoint_every=max(cfg.ablation_steps // 4, 1), resume=(out / "ablation" / slug /
+                                                                                     "checkpoint.json").exists())
+        tcfg = replace(tcfg, **dict(train_overrides or {}))
+        t0 = time.perf_counter()
+        trainer = Trainer(tcfg, teacher=teacher)
+        trainer.run()
+        t_train = time.perf_counter() - t0
+        figures, _ = evaluate(trainer.model.eval(), teacher, seeds, cfg.views, cfg.resolution, cache)
+        results[name] = figures
+        report["settings"][name] = {"figures": figures.to_dict(), "train_seconds": round(t_train, 1),
+                                    "steps": cfg.ablation_steps}
+    table = ablation_table(results)
+    write_text(out / "ablation.json", json.dumps(report, indent=2))
+    write_text(out / "ablation.md", table)
+    print(table)
+    return report
+
+
 def run(cfg: EvalConfig) -> dict:
-    """``panohair eval``: write ``metrics.json`` and ``metrics.md`` to cfg.out."""
+    """``panohair eval``: write ``metrics.json`` and ``metrics.md`` to cfg.out (with ``--ablation``:
+    train and evaluate the paper's four loss settings, ``ablation.json`` and ``ablation.md``)."""
     require(64 <= cfg.resolution <= 1024, f"resolution {cfg.resolution} is out of range [64, 1024]")
     require(1 <= cfg.views <= 64, f"views {cfg.views} is out of range [1, 64]")
+    require(cfg.ablation_steps >= 1, f"--ablation-steps {cfg.ablation_steps} must be at least 1")
     seeds = parse_seeds(cfg.seeds)
     device = resolve_device(cfg.device)
+    if cfg.ablation:
+        out = ensure_dir(cfg.out)
+        cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
+        return run_ablation(cfg, seeds, device, cache, out)
     model, meta = load_student(cfg.checkpoint, device)
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
 

@@ -28,8 +28,8 @@ input). A mean over an empty selection is NaN.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import Mapping
 
 import numpy as np
 import torch
@@ -40,17 +40,17 @@ from panohair.geometry.projection import orientation_error
 from panohair.supervision.gabor import CONFIDENCE_THRESHOLD
 
 __all__ = [
+    "EvalFigures",
+    "angle3d_deg",
+    "angle3d_per_point_deg",
+    "chamfer",
     "hair_iou",
-    "projection_error_terms",
+    "markdown_table",
     "projection_error",
     "projection_error_per_view",
+    "projection_error_terms",
     "tangential_cosines",
     "tangential_error",
-    "angle3d_per_point_deg",
-    "angle3d_deg",
-    "chamfer",
-    "EvalFigures",
-    "markdown_table",
 ]
 
 _MASK_THRESHOLD = 0.5
@@ -336,13 +336,13 @@ class EvalFigures:
                 for k, v in asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, float | None]) -> "EvalFigures":
+    def from_dict(cls, d: Mapping[str, float | None]) -> EvalFigures:
         """Inverse of :meth:`to_dict` (unknown keys are ignored)."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: (None if v is None else float(v)) for k, v in d.items() if k in names})
 
     @staticmethod
-    def markdown_table(rows: Mapping[str, "EvalFigures"], digits: int = 3) -> str:
+    def markdown_table(rows: Mapping[str, EvalFigures], digits: int = 3) -> str:
         """Same as the module-level :func:`markdown_table`."""
         return markdown_table(rows, digits=digits)
 
