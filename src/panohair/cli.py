@@ -48,6 +48,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.generate:run",
         "the main job: head, hair volume, strands, previews and a report for one latent",
     ),
+    "interpolate": Command(
+        config.InterpolateConfig,
+        "panohair.interpolate:run",
+        "semantics, hair volume and strands along the line between two latents, with a contact sheet",
+    ),
     "extract": Command(
         config.ExtractConfig,
         "panohair.extract.pipeline:run",

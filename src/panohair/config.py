@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
 import tyro
 
@@ -220,7 +221,33 @@ class ConvertPanoHeadConfig:
     is only hashed) and refuses every global outside an allow-list. Writes OUT.safetensors and
     OUT.json (G_ema's weights, its configuration, and the source file's SHA-256)."""
 
-    checkpoint: tyro.conf.Positional[Path]
+    checkpoint: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="CHECKPOINT.pkl")]]
     """The official checkpoint, e.g. easy-khair-180-gpc0.8-trans10-025000.pkl."""
-    out: tyro.conf.Positional[Path]
+    out: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="OUT")]]
     """Output name (.safetensors is appended when missing), or an existing folder."""
+
+
+@dataclass
+class InterpolateConfig:
+    """Hairstyles along the line between two latents: per step the semantics, hair volume and
+    strands in DIR/step_KK/, and DIR/contact_sheet.png (one column per step; rows: teacher image,
+    hair mask, hair volume, strands)."""
+
+    seeds: tuple[int, ...] = (0, 1)
+    """The two end seeds A B."""
+    steps: int = 5
+    """Number of steps, ends included (2 to 64)."""
+    out: Path = Path("out/interpolate")
+    """Output folder."""
+    strands: int = 3000
+    """Strands per step (1 to 100000)."""
+    points: int = 100
+    """Points per strand."""
+    resolution: int = 256
+    """Extraction grid points per axis (32 to 1024)."""
+    checkpoint: Path | None = None
+    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    preview_resolution: int = 192
+    """Size of each contact-sheet tile in pixels."""
+    device: str = "cpu"
+    """Torch device."""

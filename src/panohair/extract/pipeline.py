@@ -127,7 +127,12 @@ def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
     """Extract seed's latent. Returns the extraction and its timings (tri-grid and every stage)."""
     from panohair.teachers.synthetic.params import latent_from_seed
 
-    z = latent_from_seed(seed).to(setup.device)
+    return extract_z(setup, latent_from_seed(seed))
+
+
+def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
+    """Extract a latent z (1, 512). Returns the extraction and its timings."""
+    z = z.to(setup.device)
     t = time.perf_counter()
     with torch.no_grad():
         trigrid = setup.teacher.trigrid(z)
