@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench clean-venv
+.PHONY: demo test test-fast test-blender bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,21 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# Blender as a Python module (~1 GB) in its own venv: it bundles its own pxr, which must not meet
+# usd-core in .venv. The tests marked `blender` import our exports into it and render one PNG.
+BLENDER_VENV ?= .venv-blender
+BPY_SPEC ?= bpy==5.0.1
+BLENDER_STAMP := $(BLENDER_VENV)/.installed
+
+$(BLENDER_STAMP):
+	test -x $(BLENDER_VENV)/bin/python || $(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(BLENDER_VENV)/bin/python -m pip install --quiet "$(BPY_SPEC)"
+	touch $(BLENDER_STAMP)
+
+test-blender: $(STAMP) $(BLENDER_STAMP)
+	$(PY) -m pytest -q -m blender tests/blender
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"

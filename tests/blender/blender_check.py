@@ -1,0 +1,89 @@
+"""Run inside Blender's Python (the `bpy` module from .venv-blender): import our exports the way a
+user would, report what Blender sees as JSON, and render one PNG.
+
+    .venv-blender/bin/python tests/blender/blender_check.py --usd S.usdc --ply M.ply --png out.png --json r.json
+
+Any failure raises, so the process exits non-zero (bpy as a module propagates exceptions; the
+`blender -b --python` binary would need `--python-exit-code 1` for that).
+"""
+
+import argparse
+import json
+import math
+
+import bpy
+import numpy as np
+
+
+def _objects_before():
+    return set(bpy.data.objects)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--usd", required=True)
+    ap.add_argument("--ply", required=True)
+    ap.add_argument("--png", required=True)
+    ap.add_argument("--json", required=True)
+    args = ap.parse_args()
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    report = {"blender": bpy.app.version_string}
+
+    before = _objects_before()
+    bpy.ops.wm.usd_import(filepath=args.usd)
+    new = [o for o in bpy.data.objects if o not in before]
+    curves = [o for o in new if o.type == "CURVES"]
+    if not curves:
+        raise RuntimeError(f"USD import made no hair Curves object (got {[o.type for o in new]})")
+    hair = curves[0]
+    data = hair.data
+    pos = np.zeros(len(data.points) * 3, np.float32)
+    data.attributes["position"].data.foreach_get("vector", pos)
+    world = np.array(hair.matrix_world)
+    pos = pos.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3]
+    offsets = np.zeros(len(data.curves) + 1, np.int32)
+    data.curve_offset_data.foreach_get("value", offsets)
+    radius = None
+    if "radius" in data.attributes:
+        r = np.zeros(len(data.points), np.float32)
+        data.attributes["radius"].data.foreach_get("value", r)
+        radius = r.tolist()
+    report["curves"] = {"name": hair.name, "count": len(data.curves), "points": pos.tolist(),
+                        "offsets": offsets.tolist(), "radius": radius,
+                        "unit_scale": bpy.context.scene.unit_settings.scale_length}
+
+    before = _objects_before()
+    bpy.ops.wm.ply_import(filepath=args.ply)
+    meshes = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
+    if not meshes:
+        raise RuntimeError("PLY import made no mesh")
+    mesh = meshes[0]
+    report["mesh"] = {"vertices": len(mesh.data.vertices), "faces": len(mesh.data.polygons),
+                      "attributes": sorted(a.name for a in mesh.data.attributes)}
+
+    # One render: workbench (no GPU needed), camera looking at everything imported.
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    scene.render.resolution_x = scene.render.resolution_y = 256
+    scene.render.film_transparent = False
+    cam_data = bpy.data.cameras.new("cam")
+    cam = bpy.data.objects.new("cam", cam_data)
+    scene.collection.objects.link(cam)
+    pts = np.concatenate([pos, np.array([mesh.matrix_world @ v.co for v in mesh.data.vertices])])
+    centre = pts.mean(0)
+    extent = float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    cam.location = (centre[0], centre[1] - 2.0 * extent, centre[2] + 0.2 * extent)
+    direction = centre - np.array(cam.location)
+    cam.rotation_euler = (math.atan2(math.hypot(direction[0], direction[1]), -direction[2]), 0.0,
+                          math.atan2(direction[0], -direction[1]) + math.pi)
+    cam.rotation_euler[2] = math.atan2(-direction[0], direction[1])
+    scene.camera = cam
+    scene.render.filepath = args.png
+    bpy.ops.render.render(write_still=True)
+    with open(args.json, "w") as fh:
+        json.dump(report, fh)
+
+
+if __name__ == "__main__":
+    main()

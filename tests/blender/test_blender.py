@@ -1,0 +1,91 @@
+"""Blender as the real client: our USD strands and PLY meshes imported by Blender (the `bpy` module,
+in its own venv .venv-blender because it bundles its own pxr), checked, and rendered once.
+
+`make test-blender` creates the venv and runs these; without it they are skipped.
+"""
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from panohair.extract.mesh import grid_axis, marching_cubes
+from panohair.io.meshes import write_ply
+from panohair.io.strands import PANOHEAD_METERS_PER_UNIT, Strands, write_strands
+
+ROOT = Path(__file__).resolve().parents[2]
+BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"
+CHECK = Path(__file__).with_name("blender_check.py")
+
+pytestmark = [
+    pytest.mark.blender,
+    pytest.mark.skipif(not BLENDER_PY.exists(), reason="no .venv-blender (Blender's bpy module); run `make test-blender`"),
+]
+
+
+def _to_blender(p: np.ndarray) -> np.ndarray:
+    """Where Blender's USD importer puts our points: y-up → z-up ((x, y, z) → (x, −z, y)), scaled to
+    metres by the stage's metersPerUnit."""
+    return PANOHEAD_METERS_PER_UNIT * np.stack([p[:, 0], -p[:, 2], p[:, 1]], 1)
+
+
+@pytest.fixture(scope="module")
+def imported(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("blender")
+    rng = np.random.default_rng(0)
+    n, length = 300, 24
+    roots = rng.normal(size=(n, 3))
+    roots = 0.2 * roots / np.linalg.norm(roots, axis=1, keepdims=True)
+    t = np.linspace(0, 1, length)[None, :, None]
+    pts = (roots[:, None] + t * np.array([0.0, -0.15, 0.02]) + 0.01 * np.sin(6 * t) * rng.normal(size=(n, 1, 3)))
+    widths = np.broadcast_to(np.linspace(2e-3, 5e-4, length), (n, length))
+    strands = Strands.from_array(pts.astype(np.float32), widths=widths.astype(np.float32))
+    usd = write_strands(tmp / "strands.usdc", strands)
+    ax = grid_axis(48, 0.3)
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    v, f = marching_cubes(np.sqrt(x * x + y * y + z * z) - 0.2, 0.3)
+    hair = (v[:, 1] > 0).astype(np.float32)
+    orient = np.tile(np.array([[0.0, -1.0, 0.0]], np.float32), (len(v), 1))
+    ply = write_ply(tmp / "head.ply", v, f, {"hair": hair, "orientation": orient})
+    png, out = tmp / "render.png", tmp / "report.json"
+    r = subprocess.run([str(BLENDER_PY), str(CHECK), "--usd", str(usd), "--ply", str(ply), "--png", str(png),
+                        "--json", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    return {"strands": strands, "report": json.loads(out.read_text()), "png": png, "mesh": (v, f)}
+
+
+def test_usd_strands_import_as_hair_curves_with_points_and_radii(imported):
+    s, c = imported["strands"], imported["report"]["curves"]
+    assert c["count"] == s.num_strands
+    offsets = np.asarray(c["offsets"])
+    q = np.asarray(c["points"])
+    assert len(q) == s.num_points and np.all(np.diff(offsets) == s.counts[0])
+    # Order may change: match strands by their root position.
+    ours = [_to_blender(a) for a in s.split()]
+    theirs = [q[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
+    from scipy.spatial import cKDTree
+
+    d, idx = cKDTree(np.array([a[0] for a in theirs])).query(np.array([a[0] for a in ours]))
+    assert d.max() < 1e-6 and len(set(idx.tolist())) == len(ours)
+    worst = max(np.abs(ours[i] - theirs[j]).max() for i, j in enumerate(idx))
+    assert worst < 1e-6
+    # Blender stores radius = USD width / 2 and, unlike the points, does not rescale it by
+    # metersPerUnit (Blender 5.0's importer; the README's known limits say so).
+    radius = np.asarray(c["radius"])
+    theirs_r = np.concatenate([radius[offsets[j]:offsets[j + 1]] for j in idx])
+    np.testing.assert_allclose(theirs_r, 0.5 * s.widths, rtol=1e-5)
+
+
+def test_ply_mesh_imports_with_its_vertex_attributes(imported):
+    v, f = imported["mesh"]
+    m = imported["report"]["mesh"]
+    assert m["vertices"] == len(v) and m["faces"] == len(f)
+    assert {"hair", "orientation_0", "orientation_1", "orientation_2"} <= set(m["attributes"])
+
+
+def test_render_is_not_empty(imported):
+    im = np.asarray(Image.open(imported["png"]).convert("L"), np.float32)
+    assert im.shape == (256, 256) and im.std() > 5.0
