@@ -1,0 +1,130 @@
+"""Strand growth: seconds for 10,000 × 100 strands, and agreement with the synthetic teacher's truth.
+
+    .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
+        [--checkpoint C | --truth-fields]
+
+Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
+labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
+then, against the truth, the mean angle between strand segments (past each strand's rise from the
+scalp) and the true orientation field at their midpoints, the share of strand points inside the
+extracted hair volume (within one voxel) and inside the true one (within 3 mm), the share of
+strands entering the true head by more than 3 mm, and the ratio of each strand's length (past
+the rise) to the true strand traced from the same root (projected onto the true scalp) — the
+share within 20 %.
+
+Baseline in the same run: the optimisation stage alone against growth alone (how much of the time
+the NeuralHaircut-style refinement costs), and the angle before/after it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+
+def _angles(points: torch.Tensor, rise: torch.Tensor, heads) -> torch.Tensor:
+    seg = points[:, 1:] - points[:, :-1]
+    mid = 0.5 * (points[:, 1:] + points[:, :-1])
+    arclength = torch.cumsum(seg.norm(dim=-1), 1)
+    ok = (seg.norm(dim=-1) > 1e-7) & (arclength > rise[:, None] + 1e-4)
+    with torch.no_grad():
+        o = heads.orientation(mid[ok][None])[0]
+    cos = F.cosine_similarity(seg[ok], o, dim=-1).abs().clamp(max=1)
+    return torch.rad2deg(torch.acos(cos))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1000-1004")
+    ap.add_argument("--strands", type=int, default=10000)
+    ap.add_argument("--resolution", type=int, default=512)
+    ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--truth-fields", action="store_true")
+    args = ap.parse_args()
+
+    from panohair.eval.evaluate import parse_seeds
+    from panohair.extract.grid import GridSpec, sparse_sdf_grid
+    from panohair.extract.hair_surface import hair_surface
+    from panohair.extract.head import HeadMesh
+    from panohair.extract.mesh import marching_cubes
+    from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
+    from panohair.strands.pipeline import grow_from_extraction, strand_fields
+    from panohair.teachers.synthetic.fields import SyntheticHeads
+    from panohair.teachers.synthetic.strands import trace_strands
+    from panohair.volume.hair_volume import hair_volume
+    from panohair.volume.scalp import procedural_scalp
+
+    setup = None if args.truth_fields else setup_extraction(args.resolution, args.checkpoint)
+    spec = GridSpec(args.resolution, 0.75)
+    rows = []
+    for seed in parse_seeds(args.seeds):
+        heads = SyntheticHeads.from_seed(seed)
+        if args.truth_fields:
+            grid, _ = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
+            v, f = marching_cubes(grid, spec.bound)
+            with torch.no_grad():
+                lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
+            ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
+            head = HeadMesh(v, f, lab, ori, grid, spec)
+            scalp = procedural_scalp()
+            ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
+        else:
+            ex, _ = extract_seed(setup, seed)
+        g = grow_from_extraction(ex, count=args.strands, seed=seed)
+        if len(g.points) == 0:
+            print(json.dumps({"seed": seed, "strands": 0}), flush=True)
+            continue
+        pts, rise = torch.from_numpy(g.points), torch.from_numpy(g.rise)
+        ang = _angles(pts, rise, heads)
+        volume, _ = strand_fields(ex)
+        flat = pts.reshape(-1, 3)
+        with torch.no_grad():
+            in_extracted = float((volume(flat) < ex.volume.spacing).float().mean())
+            head_sdf, hair_sdf = (a[0] for a in heads.sdf_parts(flat[None]))
+            in_true = float((torch.maximum(hair_sdf, -head_sdf) < 0.003).float().mean())
+            inside_head = head_sdf.reshape(pts.shape[:2]) < -0.003
+            crossing = float(inside_head.any(1).float().mean())
+            along = torch.cat([torch.zeros(len(pts), 1), torch.cumsum((pts[:, 1:] - pts[:, :-1]).norm(dim=-1), 1)], 1)
+            crossing_body = float((inside_head & (along > rise[:, None] + 1e-4)).any(1).float().mean())
+        # true strands from the same roots, projected onto the true scalp
+        roots = pts[:, 0].clone()[None]
+        for _ in range(8):
+            r = roots.detach().requires_grad_(True)
+            s = heads.head_sdf(r)
+            (gr,) = torch.autograd.grad(s.sum(), r)
+            roots = (r - (s / gr.pow(2).sum(-1).clamp_min(1e-9))[..., None] * gr).detach()
+        _, true_len = trace_strands(heads, roots, n_points=100)
+        ours = torch.from_numpy(g.lengths) - rise
+        ratio = (ours / true_len[0].clamp_min(1e-6)).numpy()
+        long_enough = true_len[0].numpy() > 0.02
+        row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
+               "angle_median_deg": round(float(ang.median()), 2),
+               "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
+               "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
+               "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
+               "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
+               "seconds": {k: round(v, 2) for k, v in g.timings.items()},
+               "optimisation_loss_first_last": [round(g.history[0]["loss"], 4), round(g.history[-1]["loss"], 4)]}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    if not rows:
+        return
+    mean = lambda k: float(np.mean([r[k] for r in rows]))
+    grow_s = np.median([r["seconds"]["fields"] + r["seconds"]["roots"] + r["seconds"]["grow"] for r in rows])
+    opt_s = np.median([r["seconds"]["optimize"] for r in rows])
+    what = "exact teacher fields" if args.truth_fields else "student"
+    print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds): median {grow_s + opt_s:.1f} s per head "
+          f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
+          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean; points inside the extracted "
+          f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} %; "
+          f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
+          f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
+          f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.0f} %")
+
+
+if __name__ == "__main__":
+    main()
