@@ -68,6 +68,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.eval.evaluate:run",
         "standard metrics of a student on the standard set (JSON + markdown table)",
     ),
+    "convert-panohead": Command(
+        config.ConvertPanoHeadConfig,
+        "panohair.teachers.panohead.convert:run",
+        "convert an official PanoHead .pkl to safetensors + JSON without running its code",
+    ),
 }
 
 
@@ -93,6 +98,8 @@ def _one_line(tyro_output: str) -> str:
         if line and not set(line) <= set("-─━"):
             lines.append(line)
     # tyro prints a title ("Value error", "Unrecognized options", …) then the message.
+    if len(lines) > 2 and lines[1].endswith(":"):  # "Missing from …:" names the argument next
+        return f"{lines[1]} {lines[2]}"
     return lines[1] if len(lines) > 1 else (lines[0] if lines else "invalid arguments")
 
 
