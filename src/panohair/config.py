@@ -93,6 +93,14 @@ class TrainConfig:
     """Continue from the latest checkpoint in --out (exactly: weights, optimiser, RNG, step)."""
     seed: int = 0
     """Seed of latents, views and ray jitter."""
+    teacher: str = "synthetic"
+    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
+    teacher_checkpoint: Path | None = None
+    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
+    segmenter: Path | None = None
+    """Face-parsing ONNX model giving PanoHead's hair masks (needed to train on PanoHead)."""
+    hair_class: int = 17
+    """The segmenter's hair label (17 in BiSeNet/CelebAMask-HQ)."""
     hidden: int = 128
     """Width of the student's hidden layers."""
     device: str = "cpu"
@@ -139,6 +147,10 @@ class ExtractConfig:
     """Output folder."""
     resolution: int = 512
     """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024; the paper: 512)."""
+    teacher: str = "synthetic"
+    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
+    teacher_checkpoint: Path | None = None
+    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
     checkpoint: Path | None = None
     """Student checkpoint (.safetensors with its .json); default: the shipped one."""
     flame: Path | None = None
@@ -169,6 +181,10 @@ class GrowConfig:
     """Points per strand (2 to 1000)."""
     resolution: int = 512
     """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
+    teacher: str = "synthetic"
+    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
+    teacher_checkpoint: Path | None = None
+    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
     checkpoint: Path | None = None
     """Student checkpoint (.safetensors with its .json); default: the shipped one."""
     flame: Path | None = None
@@ -193,7 +209,9 @@ class GenerateConfig:
     out: Path = Path("out/generate")
     """Output folder."""
     teacher: str = "synthetic"
-    """Teacher: synthetic (the embedded default)."""
+    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
+    teacher_checkpoint: Path | None = None
+    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
     strands: int = 10000
     """Number of strands (1 to 100000)."""
     points: int = 100
@@ -245,6 +263,10 @@ class InterpolateConfig:
     """Points per strand."""
     resolution: int = 256
     """Extraction grid points per axis (32 to 1024)."""
+    teacher: str = "synthetic"
+    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
+    teacher_checkpoint: Path | None = None
+    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
     checkpoint: Path | None = None
     """Student checkpoint (.safetensors with its .json); default: the shipped one."""
     preview_resolution: int = 192

@@ -36,6 +36,19 @@ __all__ = ["run", "write_previews"]
 HAIR_COLOUR = np.array([0.55, 0.33, 0.18], np.float32)
 
 
+def teacher_image(teacher, z: torch.Tensor, cams: torch.Tensor, resolution: int) -> torch.Tensor:
+    """The teacher's image (V, 3, S, S) in [0, 1] of z (1, 512) from cams (V, 25) — PanoHead's
+    synthesis directly (its render() also needs a hair segmenter, which previews do not)."""
+    import torch.nn.functional as F
+
+    zz = z.expand(len(cams), -1)
+    with torch.no_grad():
+        if hasattr(teacher, "images"):
+            img = ((teacher.images(zz, cams)["image"] + 1) / 2).clamp(0, 1)
+            return F.interpolate(img, size=(resolution, resolution), mode="area")
+        return teacher.render(zz, cams, resolution, gabor=False).image
+
+
 def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor, model, trigrid: torch.Tensor,
                    out: Path, resolution: int = 256, views: int = 4) -> list[str]:
     """PNG contact sheets (one row of ``views`` views each) in out/previews; returns their names."""
@@ -51,7 +64,7 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor
     cams = preview_cameras(views)
     head = ex.head
     with torch.no_grad():
-        teacher_imgs = teacher.render(z.expand(views, -1), cams, resolution, gabor=False).image
+        teacher_imgs = teacher_image(teacher, z, cams, resolution)
         rgb = model(trigrid, torch.from_numpy(head.vertices)[None].to(trigrid)).rgb[0].cpu().numpy()
     hair = head.hair >= 0.5
     mask_col = np.where(hair[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
@@ -74,15 +87,14 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor
 
 def run(cfg: GenerateConfig) -> None:
     """``panohair generate``."""
-    from panohair.teachers.synthetic.params import latent_from_seed
+    from panohair.teachers.registry import seed_latent
 
-    require(cfg.teacher == "synthetic", f"unknown teacher {cfg.teacher!r}: this build has 'synthetic' "
-            "(the PanoHead teacher is not wired into generate yet)")
     require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
     require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
     require(64 <= cfg.preview_resolution <= 1024, f"--preview-resolution {cfg.preview_resolution} is out of range [64, 1024]")
     ensure_dir(cfg.out)
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device)
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
+                             teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
     t_all = time.perf_counter()
     with progress_bar() as bar:
         task = bar.add_task("generate", total=4, status="head and hair volume")
@@ -97,7 +109,7 @@ def run(cfg: GenerateConfig) -> None:
         timings["write"] = time.perf_counter() - t
         bar.update(task, completed=3, status="previews")
         t = time.perf_counter()
-        z = latent_from_seed(cfg.seed).to(setup.device)
+        z = seed_latent(setup.teacher, cfg.seed).to(setup.device)
         with torch.no_grad():
             trigrid = setup.teacher.trigrid(z)
         previews = write_previews(ex, grown, setup.teacher, z, setup.model, trigrid, cfg.out, cfg.preview_resolution)

@@ -35,16 +35,18 @@ def interpolated_latents(z_a: torch.Tensor, z_b: torch.Tensor, steps: int) -> to
 
 def run(cfg: InterpolateConfig) -> None:
     """``panohair interpolate``."""
-    from panohair.generate import HAIR_COLOUR
-    from panohair.teachers.synthetic.params import latent_from_seed
+    from panohair.generate import HAIR_COLOUR, teacher_image
+    from panohair.teachers.registry import seed_latent
     from panohair.viewer.previews import preview_cameras, render_mesh, render_strands
 
     require(len(cfg.seeds) == 2, f"--seeds needs two seeds A B, got {len(cfg.seeds)}")
     require(2 <= cfg.steps <= 64, f"--steps {cfg.steps} is out of range [2, 64]")
     require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
     out = ensure_dir(cfg.out)
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, device=cfg.device)
-    zs = interpolated_latents(latent_from_seed(cfg.seeds[0]), latent_from_seed(cfg.seeds[1]), cfg.steps)
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, device=cfg.device, teacher=cfg.teacher,
+                             teacher_checkpoint=cfg.teacher_checkpoint)
+    zs = interpolated_latents(seed_latent(setup.teacher, cfg.seeds[0]), seed_latent(setup.teacher, cfg.seeds[1]),
+                              cfg.steps)
     cam = preview_cameras(8)[1]  # a three-quarter view
     rows: dict[str, list] = {"teacher": [], "hair_mask": [], "hair_volume": [], "strands": []}
     steps = []
@@ -59,7 +61,7 @@ def run(cfg: InterpolateConfig) -> None:
             files = write_strand_files(grown, folder) if len(grown.points) else []
             s = cfg.preview_resolution
             with torch.no_grad():
-                rows["teacher"].append(setup.teacher.render(z[None].to(setup.device), cam[None], s, gabor=False).image[0])
+                rows["teacher"].append(teacher_image(setup.teacher, z[None].to(setup.device), cam[None], s)[0])
             head = ex.head
             mask = np.where((head.hair >= 0.5)[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
             rows["hair_mask"].append(render_mesh(head.vertices, head.faces, cam, s, colours=mask))

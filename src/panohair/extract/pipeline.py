@@ -19,7 +19,7 @@ from torch import Tensor
 
 from panohair.config import ExtractConfig
 from panohair.devices import resolve_device
-from panohair.errors import require
+from panohair.errors import InputError, require
 from panohair.extract.grid import GridSpec
 from panohair.extract.hair_surface import HairSurface, hair_surface
 from panohair.extract.head import HeadMesh, extract_head
@@ -107,27 +107,32 @@ class ExtractionSetup:
 
 def setup_extraction(resolution: int = 512, checkpoint: Path | None = None, flame: Path | None = None,
                      flame_masks: Path | None = None, depth: float = 0.08, device: str = "cpu",
-                     sparse: bool = True) -> ExtractionSetup:
+                     sparse: bool = True, teacher: str = "synthetic",
+                     teacher_checkpoint: Path | None = None) -> ExtractionSetup:
     """Validate the options and load everything (all bad input fails here, before any work)."""
     from panohair.eval.evaluate import load_student
-    from panohair.teachers.synthetic.teacher import SyntheticTeacher
+    from panohair.teachers.registry import TEACHERS, make_teacher
 
     t0 = time.perf_counter()
+    require(teacher in TEACHERS, f"unknown teacher {teacher!r}: choose one of {', '.join(TEACHERS)}")
     spec = GridSpec(resolution, 0.75)  # validates the resolution
     require(depth > 0, f"--depth {depth} must be positive")
     dev = resolve_device(device)
     scalp = scalp_model(flame, flame_masks)
     model, _ = load_student(checkpoint, dev)
     model.eval()
-    teacher = SyntheticTeacher(device=dev)
-    return ExtractionSetup(model, teacher, scalp, spec, depth, sparse, dev, time.perf_counter() - t0)
+    if checkpoint is None and teacher != "synthetic":
+        raise InputError(f"the shipped student was distilled from the synthetic teacher; with --teacher {teacher} "
+                         "pass --checkpoint of a student trained on it")
+    model_teacher = make_teacher(teacher, teacher_checkpoint, device=dev)
+    return ExtractionSetup(model, model_teacher, scalp, spec, depth, sparse, dev, time.perf_counter() - t0)
 
 
 def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
     """Extract seed's latent. Returns the extraction and its timings (tri-grid and every stage)."""
-    from panohair.teachers.synthetic.params import latent_from_seed
+    from panohair.teachers.registry import seed_latent
 
-    return extract_z(setup, latent_from_seed(seed))
+    return extract_z(setup, seed_latent(setup.teacher, seed))
 
 
 def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
@@ -144,7 +149,7 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
 def run(cfg: ExtractConfig) -> None:
     """``panohair extract``."""
     setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
-                             sparse=not cfg.dense)
+                             sparse=not cfg.dense, teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
     with progress_bar() as bar:
         task = bar.add_task("extract", total=2, status="extracting")
         result, timings = extract_seed(setup, cfg.seed)

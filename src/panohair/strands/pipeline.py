@@ -122,7 +122,8 @@ def run(cfg) -> None:
     require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
     require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
 
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device)
+    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
+                             teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
     with progress_bar() as bar:
         task = bar.add_task("grow", total=3, status="extracting")
         ex, extract_timings = extract_seed(setup, cfg.seed)

@@ -196,9 +196,9 @@ class Trainer:
             device = f"cuda:{int(os.environ.get('LOCAL_RANK', '0'))}"
         self.device = resolve_device(device)
         if teacher is None:
-            from panohair.teachers.synthetic.teacher import SyntheticTeacher
+            from panohair.teachers.registry import make_teacher
 
-            teacher = SyntheticTeacher(device=self.device)
+            teacher = make_teacher(cfg.teacher, cfg.teacher_checkpoint, cfg.segmenter, cfg.hair_class, self.device)
         self.teacher = teacher
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(cfg.seed)
