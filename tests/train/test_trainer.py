@@ -47,3 +47,21 @@ def test_resume_refuses_a_different_student(tmp_path):
     Trainer(small(tmp_path, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     with pytest.raises(InputError, match="student configuration differs"):
         Trainer(small(tmp_path, resume=True, hidden=16), teacher=SyntheticTeacher(SMALL_TEACHER))
+
+
+def test_export_student_keeps_the_weights_and_drops_the_optimiser(tmp_path):
+    from panohair.eval.evaluate import load_student
+    from panohair.io.checkpoints import load_checkpoint
+    from panohair.train.trainer import export_student
+
+    trainer = Trainer(small(tmp_path / "run", steps=2), teacher=SyntheticTeacher(SMALL_TEACHER))
+    trainer.run()
+    path = export_student(tmp_path / "run" / "checkpoint", tmp_path / "student", note="test")
+    tensors, meta = load_checkpoint(path)
+    assert meta["kind"] == "panohair-student" and meta["step"] == 2
+    assert all(k.startswith("student.") for k in tensors)
+    model, _ = load_student(path, "cpu")
+    for k, v in trainer.model.state_dict().items():
+        assert torch.equal(model.state_dict()[k], v)
+    with pytest.raises(InputError, match="not a panohair training checkpoint"):
+        export_student(path, tmp_path / "again")

@@ -349,6 +349,20 @@ class Trainer:
         line_plot(self.out / "loss_curve.png", curves, title=f"training loss (weighted terms), {self.out}")
 
 
+def export_student(training_checkpoint: Path, out: Path, note: str = "") -> Path:
+    """A student-only checkpoint (weights + configuration + where it came from, no optimiser) from
+    a training checkpoint: what ships in panohair/assets and what ``--checkpoint`` accepts."""
+    tensors, meta = load_checkpoint(training_checkpoint)
+    if meta.get("kind") != "panohair-student-training":
+        raise InputError(f"{training_checkpoint} is not a panohair training checkpoint")
+    student = {k: v for k, v in tensors.items() if k.startswith("student.")}
+    history = meta.get("history", [])
+    info = {"kind": "panohair-student", "student": meta["student"], "step": meta["step"],
+            "teacher": meta.get("teacher"), "train": meta.get("train"), "note": note,
+            "last_logged": history[-1] if history else None}
+    return save_checkpoint(out, student, info)
+
+
 def run(cfg: TrainConfig) -> None:
     """``panohair train``."""
     trainer = Trainer(cfg)
