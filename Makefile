@@ -17,13 +17,12 @@ $(STAMP): pyproject.toml
 	$(PIP) install --quiet -e ".[test]"
 	touch $(STAMP)
 
-# `panohair generate` does not exist yet: until it does, the demo runs the most complete path
-# that does exist, the synthetic teacher's renders, orientation maps and exact truth for seed 0.
+# The main job on the embedded default (synthetic teacher, shipped student), seed 0.
 demo: $(STAMP)
-	@echo "make demo: 'panohair generate' is not built yet; running 'panohair teacher render' instead"
-	$(VENV)/bin/panohair teacher render --seed 0 --views 4 --out out/demo
-	@echo "outputs in out/demo: contact_sheet.png (one row per view), view*_*.png, report.json;"
-	@echo "out/demo/truth/head.ply and hair_volume.ply open in Blender (File > Import > Stanford PLY)"
+	$(VENV)/bin/panohair generate --seed 0 --out out/demo
+	@echo "outputs in out/demo: head.ply, hair_surface.ply, hair_volume.ply (PLY), strands.usdc / .hair / .ply,"
+	@echo "previews/*.png and report.json. Blender: File > Import > Universal Scene Description (strands.usdc)"
+	@echo "and File > Import > Stanford PLY with Forward Z, Up Y (meshes; hair and orientation become attributes)."
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from panohair.extract.grid import GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_grid
-from panohair.extract.mesh import marching_cubes
+from panohair.extract.mesh import marching_cubes, marching_cubes_box
 from panohair.student.model import Student
 
 __all__ = ["HeadMesh", "extract_head", "student_sdf_fn", "vertex_attributes"]
@@ -65,6 +65,26 @@ def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
     return torch.cat(hair).numpy(), torch.cat(orient).numpy()
 
 
+def _marching_cubes_cropped(grid: np.ndarray, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes on the bounding box of the inside voxels (plus one voxel): the same mesh as
+    on the whole grid (outside that box every value is positive) except for the cap where a shape
+    leaves the grid (its interpolation against the padding value shifts by a fraction of a voxel),
+    at a fraction of the cost — a head fills about a tenth of the extraction cube."""
+    inside = grid < 0
+    if not inside.any():
+        return marching_cubes(grid, spec.bound)
+    r = spec.resolution
+    lo, hi = [], []
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        idx = np.nonzero(inside.any(axis=other))[0]
+        lo.append(max(int(idx[0]) - 1, 0))
+        hi.append(min(int(idx[-1]) + 2, r))
+    sub = grid[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    origin = spec.axis()[lo]
+    return marching_cubes_box(sub, origin, spec.spacing)
+
+
 def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, sparse: bool = True,
                  chunk: int = 1 << 18, progress=None) -> HeadMesh:
     """Head mesh of one tri-grid (1, 3, C, D, H, W) on ``spec`` (default 512³ over ±0.75).
@@ -81,7 +101,7 @@ def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, 
         grid = dense_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk)
         gstats = {"evaluations": spec.resolution ** 3}
     t1 = time.perf_counter()
-    verts, faces = marching_cubes(grid, spec.bound)
+    verts, faces = _marching_cubes_cropped(grid, spec)
     t2 = time.perf_counter()
     hair, orient = vertex_attributes(model, trigrid, verts)
     t3 = time.perf_counter()
