@@ -55,9 +55,9 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
     from panohair.extract.grid import GridSpec, sparse_sdf_grid
-    from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
     from panohair.extract.pipeline import extract_seed, setup_extraction
@@ -65,7 +65,7 @@ def main() -> None:
     from panohair.volume.hair_volume import hair_volume
 
     seeds = parse_seeds(args.seeds)
-    setup = None if args.truth_fields else setup_extraction(args.resolution, args.checkpoint)
+    setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     spec = GridSpec(args.resolution, 0.75)
     rows = []
     for seed in seeds:
@@ -82,7 +82,6 @@ def main() -> None:
             vol = hair_volume(head, procedural_scalp())
             timings = {"total": time.perf_counter() - t0}
             evaluations = gstats["evaluations"]
-            hair_surface(v, f, lab, np.tile([[0, 1, 0]], (len(v), 1)).astype(np.float32))
         else:
             ex, timings = extract_seed(setup, seed)
             vol = ex.volume
@@ -109,7 +108,7 @@ def main() -> None:
             dense_s, dense_evals = time.perf_counter() - t0, args.resolution ** 3
             sparse_s = rows[0]["seconds"]
         else:
-            dense_setup = setup_extraction(args.resolution, args.checkpoint, sparse=False)
+            dense_setup = setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint), sparse=False)
             _, dt = extract_seed(dense_setup, seeds[0])
             dense_s, dense_evals = sum(dt.values()), args.resolution ** 3
             sparse_s = rows[0]["seconds"]

@@ -46,6 +46,7 @@ def main() -> None:
     ap.add_argument("--truth-fields", action="store_true")
     args = ap.parse_args()
 
+    from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
     from panohair.extract.grid import GridSpec, sparse_sdf_grid
     from panohair.extract.hair_surface import hair_surface
@@ -58,7 +59,7 @@ def main() -> None:
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.scalp import procedural_scalp
 
-    setup = None if args.truth_fields else setup_extraction(args.resolution, args.checkpoint)
+    setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     spec = GridSpec(args.resolution, 0.75)
     rows = []
     for seed in parse_seeds(args.seeds):

@@ -23,8 +23,8 @@ import time
 import numpy as np
 import torch
 
-from panohair.geometry.cameras import standard_views
 from panohair.eval.metrics import gabor_fidelity
+from panohair.geometry.cameras import standard_views
 from panohair.supervision.gabor import CONFIDENCE_THRESHOLD
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.teachers.synthetic.teacher import SyntheticTeacher

@@ -20,7 +20,12 @@ from panohair.config import TrainConfig
 from panohair.eval.evaluate import student_views
 from panohair.geometry.cameras import sample_overlapping_views, standard_views
 from panohair.train.losses import total_loss
-from panohair.train.trainer import Trainer, distillation_terms, step_generator, teacher_targets
+from panohair.train.trainer import (
+    Trainer,
+    distillation_terms,
+    step_generator,
+    teacher_targets,
+)
 
 
 def main() -> None:

@@ -3,25 +3,15 @@
 import json
 
 import pytest
-import torch
+from _students import all_hair_student
 from PIL import Image
 
 from panohair.cli import main
-from panohair.io.checkpoints import save_checkpoint
-from panohair.student.model import Student, StudentConfig
 
 
 @pytest.fixture(scope="module")
 def student_checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    model = Student(StudentConfig(hidden=32))
-    with torch.no_grad():  # every point hair: a random student then still has a hair volume
-        model.head_hair.weight.zero_()
-        model.head_hair.bias.fill_(5.0)
-    path = tmp_path_factory.mktemp("ckpt") / "student"
-    save_checkpoint(path, {f"student.{k}": v for k, v in model.state_dict().items()},
-                    {"kind": "panohair-student", "student": model.config_dict()})
-    return path
+    return all_hair_student(tmp_path_factory.mktemp("ckpt") / "student")
 
 
 @pytest.mark.slow

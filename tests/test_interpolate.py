@@ -4,11 +4,10 @@ import json
 
 import pytest
 import torch
+from _students import all_hair_student
 
 from panohair.cli import main
 from panohair.interpolate import interpolated_latents
-from panohair.io.checkpoints import save_checkpoint
-from panohair.student.model import Student, StudentConfig
 
 
 def test_interpolated_latents_are_on_the_segment():
@@ -23,14 +22,7 @@ def test_interpolated_latents_are_on_the_segment():
 @pytest.mark.slow
 def test_interpolate_writes_steps_and_a_contact_sheet(tmp_path, monkeypatch):
     monkeypatch.setenv("PANOHAIR_PROGRESS", "0")
-    torch.manual_seed(0)
-    model = Student(StudentConfig(hidden=16))
-    with torch.no_grad():
-        model.head_hair.weight.zero_()
-        model.head_hair.bias.fill_(5.0)
-    ckpt = tmp_path / "student"
-    save_checkpoint(ckpt, {f"student.{k}": v for k, v in model.state_dict().items()},
-                    {"kind": "panohair-student", "student": model.config_dict()})
+    ckpt = all_hair_student(tmp_path / "student", hidden=16)
     out = tmp_path / "i"
     assert main(["interpolate", "--seeds", "3", "7", "--steps", "2", "--resolution", "64", "--strands", "50",
                  "--points", "16", "--preview-resolution", "64", "--checkpoint", str(ckpt), "--out", str(out)]) == 0

@@ -13,8 +13,8 @@ import importlib
 import io
 import re
 import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 from panohair import __version__, config
 from panohair.errors import InputError

@@ -136,15 +136,9 @@ class EvalConfig:
 
 
 @dataclass
-class ExtractConfig:
-    """Latent → head mesh (per-vertex hair label and orientation), the hair's outer surface and the
-    closed hair volume, as PLYs: DIR/head.ply, DIR/hair_surface.ply, DIR/hair_volume.ply and
-    DIR/report.json (timings per stage, counts, checks)."""
+class HeadOptions:
+    """What every command that extracts a head shares (extract, grow, generate, interpolate)."""
 
-    seed: int = 0
-    """Latent seed (z ~ N(0, I) drawn from this seed)."""
-    out: Path = Path("out/extract")
-    """Output folder."""
     resolution: int = 512
     """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024; the paper: 512)."""
     teacher: str = "synthetic"
@@ -154,19 +148,41 @@ class ExtractConfig:
     checkpoint: Path | None = None
     """Student checkpoint (.safetensors with its .json); default: the shipped one."""
     flame: Path | None = None
-    """A FLAME model file (generic_model.pkl) to use as the scalp model instead of the procedural head."""
+    """A FLAME model file (generic_model.pkl) as the scalp model instead of the procedural head."""
     flame_masks: Path | None = None
     """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
     depth: float = 0.08
     """Extrusion depth of the hair surface toward the scalp (world units; must reach inside the head)."""
-    dense: bool = False
-    """Evaluate the SDF on every grid point (the reference path) instead of coarse-to-fine."""
     device: str = "cpu"
     """Torch device."""
 
 
 @dataclass
-class GrowConfig:
+class StrandOptions(HeadOptions):
+    """Head options plus the strands' (grow, generate, interpolate)."""
+
+    strands: int = 10000
+    """Number of strands (1 to 100000)."""
+    points: int = 100
+    """Points per strand (2 to 1000)."""
+
+
+@dataclass
+class ExtractConfig(HeadOptions):
+    """Latent → head mesh (per-vertex hair label and orientation), the hair's outer surface and the
+    closed hair volume, as PLYs: DIR/head.ply, DIR/hair_surface.ply, DIR/hair_volume.ply and
+    DIR/report.json (timings per stage, counts, checks)."""
+
+    seed: int = 0
+    """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    out: Path = Path("out/extract")
+    """Output folder."""
+    dense: bool = False
+    """Evaluate the SDF on every grid point (the reference path) instead of coarse-to-fine."""
+
+
+@dataclass
+class GrowConfig(StrandOptions):
     """Latent → hair volume → strands: roots on the covered scalp, growth along the predicted
     orientations, optimisation. Writes the meshes of ``extract`` plus DIR/strands.hair,
     DIR/strands.usdc, DIR/strands.ply and DIR/report.json."""
@@ -175,30 +191,10 @@ class GrowConfig:
     """Latent seed (z ~ N(0, I) drawn from this seed)."""
     out: Path = Path("out/grow")
     """Output folder."""
-    strands: int = 10000
-    """Number of strands (1 to 100000)."""
-    points: int = 100
-    """Points per strand (2 to 1000)."""
-    resolution: int = 512
-    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
-    teacher: str = "synthetic"
-    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
-    teacher_checkpoint: Path | None = None
-    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
-    checkpoint: Path | None = None
-    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
-    flame: Path | None = None
-    """A FLAME model file (generic_model.pkl) as the scalp model instead of the procedural head."""
-    flame_masks: Path | None = None
-    """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
-    depth: float = 0.08
-    """Extrusion depth of the hair surface toward the scalp (world units)."""
-    device: str = "cpu"
-    """Torch device."""
 
 
 @dataclass
-class GenerateConfig:
+class GenerateConfig(StrandOptions):
     """The main job: latent → head mesh (per-vertex hair label and orientation), hair surface,
     closed hair volume, strands and previews. Writes DIR/head.ply, DIR/hair_surface.ply,
     DIR/hair_volume.ply, DIR/strands.hair, DIR/strands.usdc, DIR/strands.ply, DIR/previews/*.png
@@ -208,28 +204,8 @@ class GenerateConfig:
     """Latent seed (z ~ N(0, I) drawn from this seed)."""
     out: Path = Path("out/generate")
     """Output folder."""
-    teacher: str = "synthetic"
-    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
-    teacher_checkpoint: Path | None = None
-    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
-    strands: int = 10000
-    """Number of strands (1 to 100000)."""
-    points: int = 100
-    """Points per strand (2 to 1000)."""
-    resolution: int = 512
-    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
-    checkpoint: Path | None = None
-    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
-    flame: Path | None = None
-    """A FLAME model file (generic_model.pkl) as the scalp model instead of the procedural head."""
-    flame_masks: Path | None = None
-    """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
-    depth: float = 0.08
-    """Extrusion depth of the hair surface toward the scalp (world units)."""
     preview_resolution: int = 256
     """Size of each preview view in pixels."""
-    device: str = "cpu"
-    """Torch device."""
 
 
 @dataclass
@@ -246,7 +222,7 @@ class ConvertPanoHeadConfig:
 
 
 @dataclass
-class InterpolateConfig:
+class InterpolateConfig(StrandOptions):
     """Hairstyles along the line between two latents: per step the semantics, hair volume and
     strands in DIR/step_KK/, and DIR/contact_sheet.png (one column per step; rows: teacher image,
     hair mask, hair volume, strands)."""
@@ -257,19 +233,9 @@ class InterpolateConfig:
     """Number of steps, ends included (2 to 64)."""
     out: Path = Path("out/interpolate")
     """Output folder."""
-    strands: int = 3000
-    """Strands per step (1 to 100000)."""
-    points: int = 100
-    """Points per strand."""
     resolution: int = 256
     """Extraction grid points per axis (32 to 1024)."""
-    teacher: str = "synthetic"
-    """Teacher: synthetic (the embedded default) or panohead (needs --teacher-checkpoint)."""
-    teacher_checkpoint: Path | None = None
-    """PanoHead checkpoint: the official .pkl (converted in memory) or a convert-panohead output."""
-    checkpoint: Path | None = None
-    """Student checkpoint (.safetensors with its .json); default: the shipped one."""
+    strands: int = 3000
+    """Strands per step (1 to 100000)."""
     preview_resolution: int = 192
     """Size of each contact-sheet tile in pixels."""
-    device: str = "cpu"
-    """Torch device."""

@@ -27,6 +27,7 @@ from panohair.io.images import contact_sheet, save_png
 from panohair.progress import progress_bar
 from panohair.strands.pipeline import (
     GrownStrands,
+    check_strand_options,
     grow_from_extraction,
     write_strand_files,
 )
@@ -49,8 +50,8 @@ def teacher_image(teacher, z: torch.Tensor, cams: torch.Tensor, resolution: int)
         return teacher.render(zz, cams, resolution, gabor=False).image
 
 
-def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor, model, trigrid: torch.Tensor,
-                   out: Path, resolution: int = 256, views: int = 4) -> list[str]:
+def write_previews(ex: Extraction, grown: GrownStrands, teacher, model, out: Path, resolution: int = 256,
+                   views: int = 4) -> list[str]:
     """PNG contact sheets (one row of ``views`` views each) in out/previews; returns their names."""
     from panohair.geometry.projection import with_legend
     from panohair.viewer.previews import (
@@ -64,8 +65,8 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor
     cams = preview_cameras(views)
     head = ex.head
     with torch.no_grad():
-        teacher_imgs = teacher_image(teacher, z, cams, resolution)
-        rgb = model(trigrid, torch.from_numpy(head.vertices)[None].to(trigrid)).rgb[0].cpu().numpy()
+        teacher_imgs = teacher_image(teacher, ex.z, cams, resolution)
+        rgb = model(ex.trigrid, torch.from_numpy(head.vertices)[None].to(ex.trigrid)).rgb[0].cpu().numpy()
     hair = head.hair >= 0.5
     mask_col = np.where(hair[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
     sheets = {
@@ -87,14 +88,10 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, z: torch.Tensor
 
 def run(cfg: GenerateConfig) -> None:
     """``panohair generate``."""
-    from panohair.teachers.registry import seed_latent
-
-    require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
-    require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
+    check_strand_options(cfg)
     require(64 <= cfg.preview_resolution <= 1024, f"--preview-resolution {cfg.preview_resolution} is out of range [64, 1024]")
     ensure_dir(cfg.out)
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
-                             teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
+    setup = setup_extraction(cfg)
     t_all = time.perf_counter()
     with progress_bar() as bar:
         task = bar.add_task("generate", total=4, status="head and hair volume")
@@ -109,10 +106,7 @@ def run(cfg: GenerateConfig) -> None:
         timings["write"] = time.perf_counter() - t
         bar.update(task, completed=3, status="previews")
         t = time.perf_counter()
-        z = seed_latent(setup.teacher, cfg.seed).to(setup.device)
-        with torch.no_grad():
-            trigrid = setup.teacher.trigrid(z)
-        previews = write_previews(ex, grown, setup.teacher, z, setup.model, trigrid, cfg.out, cfg.preview_resolution)
+        previews = write_previews(ex, grown, setup.teacher, setup.model, cfg.out, cfg.preview_resolution)
         timings["previews"] = time.perf_counter() - t
         bar.update(task, completed=4, status="done")
     total = time.perf_counter() - t_all

@@ -22,7 +22,11 @@ from panohair.extract.pipeline import extract_z, setup_extraction, write_extract
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import progress_bar
-from panohair.strands.pipeline import grow_from_extraction, write_strand_files
+from panohair.strands.pipeline import (
+    check_strand_options,
+    grow_from_extraction,
+    write_strand_files,
+)
 
 __all__ = ["interpolated_latents", "run"]
 
@@ -41,10 +45,9 @@ def run(cfg: InterpolateConfig) -> None:
 
     require(len(cfg.seeds) == 2, f"--seeds needs two seeds A B, got {len(cfg.seeds)}")
     require(2 <= cfg.steps <= 64, f"--steps {cfg.steps} is out of range [2, 64]")
-    require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
+    check_strand_options(cfg)
     out = ensure_dir(cfg.out)
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, device=cfg.device, teacher=cfg.teacher,
-                             teacher_checkpoint=cfg.teacher_checkpoint)
+    setup = setup_extraction(cfg)
     zs = interpolated_latents(seed_latent(setup.teacher, cfg.seeds[0]), seed_latent(setup.teacher, cfg.seeds[1]),
                               cfg.steps)
     cam = preview_cameras(8)[1]  # a three-quarter view

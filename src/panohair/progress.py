@@ -8,8 +8,9 @@ Set ``PANOHAIR_PROGRESS=0`` to silence it entirely (tests do).
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import Iterable, Iterator, TypeVar
+from typing import TypeVar
 
 from rich.console import Console
 from rich.progress import (

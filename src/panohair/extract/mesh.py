@@ -225,12 +225,33 @@ def connected_components(faces: np.ndarray, n_vertices: int | None = None) -> np
     return labels.astype(np.int64)
 
 
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F,) float64 area of each triangle; vertices (V, 3), faces (F, 3) int."""
+def face_cross(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) float64 (b − a) × (c − a) of each triangle: along its normal (outward for outward
+    winding), with length twice its area; vertices (V, 3), faces (F, 3) int."""
     v = np.asarray(vertices, np.float64)
     f = np.asarray(faces, np.int64).reshape(-1, 3)
     a = v[f[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - a, v[f[:, 2]] - a), axis=1)
+    return np.cross(v[f[:, 1]] - a, v[f[:, 2]] - a)
+
+
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F,) float64 area of each triangle; vertices (V, 3), faces (F, 3) int."""
+    return 0.5 * np.linalg.norm(face_cross(vertices, faces), axis=1)
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) float32 unit face normals (zero for degenerate faces)."""
+    n = face_cross(vertices, faces)
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals, area-weighted over the faces around each vertex."""
+    fn = face_cross(vertices, faces)
+    vn = np.zeros((len(vertices), 3), np.float64)
+    for k in range(3):
+        np.add.at(vn, np.asarray(faces, np.int64)[:, k], fn)
+    return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 
 def submesh(vertices: np.ndarray, faces: np.ndarray, face_mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -17,7 +17,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from panohair.config import ExtractConfig
+from panohair.config import ExtractConfig, HeadOptions
 from panohair.devices import resolve_device
 from panohair.errors import InputError, require
 from panohair.extract.grid import GridSpec
@@ -45,6 +45,10 @@ class Extraction:
     volume: HairVolume
     scalp: ScalpModel
     timings: dict = field(default_factory=dict)
+    trigrid: Tensor | None = None
+    """The tri-grid (1, 3, C, D, H, W) it was extracted from (previews reuse it)."""
+    z: Tensor | None = None
+    """The latent (1, 512), when known."""
 
 
 def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> ScalpModel:
@@ -57,7 +61,6 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
                    sparse: bool = True, depth: float = 0.08, progress=None) -> Extraction:
     """All extraction stages for one tri-grid (1, 3, C, D, H, W)."""
     timings: dict[str, float] = {}
-    t = time.perf_counter()
     head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
     timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
                     "vertex_attributes": head.stats["attributes_seconds"]})
@@ -67,7 +70,7 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
     timings["hair_volume"] = time.perf_counter() - t
-    return Extraction(head, hair, volume, scalp, timings)
+    return Extraction(head, hair, volume, scalp, timings, trigrid=trigrid)
 
 
 def write_extraction(result: Extraction, out: Path) -> dict:
@@ -105,27 +108,24 @@ class ExtractionSetup:
     seconds: float
 
 
-def setup_extraction(resolution: int = 512, checkpoint: Path | None = None, flame: Path | None = None,
-                     flame_masks: Path | None = None, depth: float = 0.08, device: str = "cpu",
-                     sparse: bool = True, teacher: str = "synthetic",
-                     teacher_checkpoint: Path | None = None) -> ExtractionSetup:
+def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
     """Validate the options and load everything (all bad input fails here, before any work)."""
     from panohair.eval.evaluate import load_student
     from panohair.teachers.registry import TEACHERS, make_teacher
 
     t0 = time.perf_counter()
-    require(teacher in TEACHERS, f"unknown teacher {teacher!r}: choose one of {', '.join(TEACHERS)}")
-    spec = GridSpec(resolution, 0.75)  # validates the resolution
-    require(depth > 0, f"--depth {depth} must be positive")
-    dev = resolve_device(device)
-    scalp = scalp_model(flame, flame_masks)
-    model, _ = load_student(checkpoint, dev)
+    require(opts.teacher in TEACHERS, f"unknown teacher {opts.teacher!r}: choose one of {', '.join(TEACHERS)}")
+    spec = GridSpec(opts.resolution, 0.75)  # validates the resolution
+    require(opts.depth > 0, f"--depth {opts.depth} must be positive")
+    dev = resolve_device(opts.device)
+    scalp = scalp_model(opts.flame, opts.flame_masks)
+    model, _ = load_student(opts.checkpoint, dev)
     model.eval()
-    if checkpoint is None and teacher != "synthetic":
-        raise InputError(f"the shipped student was distilled from the synthetic teacher; with --teacher {teacher} "
-                         "pass --checkpoint of a student trained on it")
-    model_teacher = make_teacher(teacher, teacher_checkpoint, device=dev)
-    return ExtractionSetup(model, model_teacher, scalp, spec, depth, sparse, dev, time.perf_counter() - t0)
+    if opts.checkpoint is None and opts.teacher != "synthetic":
+        raise InputError(f"the shipped student was distilled from the synthetic teacher; with --teacher "
+                         f"{opts.teacher} pass --checkpoint of a student trained on it")
+    teacher = make_teacher(opts.teacher, opts.teacher_checkpoint, device=dev)
+    return ExtractionSetup(model, teacher, scalp, spec, opts.depth, sparse, dev, time.perf_counter() - t0)
 
 
 def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
@@ -143,13 +143,13 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
         trigrid = setup.teacher.trigrid(z)
     t_trigrid = time.perf_counter() - t
     result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth)
+    result.z = z
     return result, {"trigrid": t_trigrid, **result.timings}
 
 
 def run(cfg: ExtractConfig) -> None:
     """``panohair extract``."""
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
-                             sparse=not cfg.dense, teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
+    setup = setup_extraction(cfg, sparse=not cfg.dense)
     with progress_bar() as bar:
         task = bar.add_task("extract", total=2, status="extracting")
         result, timings = extract_seed(setup, cfg.seed)

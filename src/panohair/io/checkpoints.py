@@ -36,9 +36,10 @@ import json
 import math
 import os
 import struct
+from collections.abc import Mapping
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import torch
 from safetensors import SafetensorError
@@ -53,13 +54,13 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "checkpoint_paths",
-    "save_checkpoint",
     "load_checkpoint",
     "load_state_strict",
-    "optimizer_state_to_tensors",
     "optimizer_state_from_tensors",
-    "rng_state_to_tensors",
+    "optimizer_state_to_tensors",
     "rng_state_from_tensors",
+    "rng_state_to_tensors",
+    "save_checkpoint",
 ]
 
 FORMAT = "panohair-checkpoint"

@@ -16,9 +16,21 @@ from panohair.render.volume import (
 )
 
 __all__ = [
-    "RayBundle", "camera_rays", "pixel_uv", "random_pixels",
-    "SDF2Dens", "sdf_to_density",
-    "SurfaceHit", "find_surface", "first_sign_change",
-    "RenderOutput", "composite", "importance_depths", "intervals", "march", "render_rays",
-    "sample_pdf", "stratified_depths",
+    "RayBundle",
+    "RenderOutput",
+    "SDF2Dens",
+    "SurfaceHit",
+    "camera_rays",
+    "composite",
+    "find_surface",
+    "first_sign_change",
+    "importance_depths",
+    "intervals",
+    "march",
+    "pixel_uv",
+    "random_pixels",
+    "render_rays",
+    "sample_pdf",
+    "sdf_to_density",
+    "stratified_depths",
 ]

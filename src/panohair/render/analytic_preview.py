@@ -20,9 +20,14 @@ from torch import Tensor
 from panohair.config import AnalyticPreviewConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
-from panohair.geometry.cameras import sample_overlapping_views, view_overlap
 from panohair.eval.metrics import gabor_fidelity
-from panohair.geometry.projection import angle_to_rgb, orientation_legend, project_orientations, with_legend
+from panohair.geometry.cameras import sample_overlapping_views, view_overlap
+from panohair.geometry.projection import (
+    angle_to_rgb,
+    orientation_legend,
+    project_orientations,
+    with_legend,
+)
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png
 from panohair.progress import track

@@ -98,7 +98,7 @@ class RayBundle:
     pixels: Tensor | None = None
 
     @classmethod
-    def from_cameras(cls, c: Tensor, resolution: int, pixels: Tensor | None = None) -> "RayBundle":
+    def from_cameras(cls, c: Tensor, resolution: int, pixels: Tensor | None = None) -> RayBundle:
         """Rays of cameras ``c`` (N, 25), optionally only through ``pixels`` (N, P)."""
         origins, dirs = camera_rays(c, resolution, pixels)
         return cls(origins, dirs, resolution, pixels)

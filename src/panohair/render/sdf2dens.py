@@ -20,7 +20,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-__all__ = ["sdf_to_density", "SDF2Dens"]
+__all__ = ["SDF2Dens", "sdf_to_density"]
 
 _RATIO_MAX = 80.0
 """|s|/β beyond which σ is taken as its limit (relative change < e^{−80})."""

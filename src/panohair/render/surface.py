@@ -19,13 +19,13 @@ sides, so that the chord's gradient tends to the implicit-function derivative âˆ
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import torch
 from torch import Tensor
 
-__all__ = ["first_sign_change", "SurfaceHit", "find_surface"]
+__all__ = ["SurfaceHit", "find_surface", "first_sign_change"]
 
 
 def _bracket(sdf: Tensor) -> tuple[Tensor, Tensor]:

@@ -22,21 +22,22 @@ PanoHead's NaN → +∞ → clamp to the batch's max depth gives when all rays s
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping, Union
+from typing import Union
 
 import torch
 from torch import Tensor
 
 __all__ = [
-    "stratified_depths",
-    "sample_pdf",
+    "RenderOutput",
+    "composite",
     "importance_depths",
     "intervals",
-    "composite",
     "march",
-    "RenderOutput",
     "render_rays",
+    "sample_pdf",
+    "stratified_depths",
 ]
 
 Values = Union[Tensor, Mapping[str, Tensor]]

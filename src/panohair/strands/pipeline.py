@@ -77,6 +77,14 @@ def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 10
     return GrownStrands(pts.numpy(), roots, lengths.numpy(), rise.numpy(), timings, history)
 
 
+def check_strand_options(opts) -> None:
+    """InputError unless opts.strands ∈ [1, 100000] and opts.points ∈ [2, 1000]."""
+    from panohair.errors import require
+
+    require(1 <= opts.strands <= 100_000, f"--strands {opts.strands} is out of range [1, 100000]")
+    require(2 <= opts.points <= 1000, f"--points {opts.points} is out of range [2, 1000]")
+
+
 def strand_file_object(grown: GrownStrands, root_width: float | None = None, tip_share: float = 0.3):
     """:class:`panohair.io.strands.Strands` of grown strands, widths tapering from the root (full
     width, default a physical 80 µm) to ``tip_share`` of it at the tip, one colour per strand
@@ -110,7 +118,6 @@ def run(cfg) -> None:
     from dataclasses import asdict
     from pathlib import Path
 
-    from panohair.errors import require
     from panohair.extract.pipeline import (
         extract_seed,
         setup_extraction,
@@ -119,11 +126,9 @@ def run(cfg) -> None:
     from panohair.io.atomic import write_text
     from panohair.progress import progress_bar
 
-    require(1 <= cfg.strands <= 100_000, f"--strands {cfg.strands} is out of range [1, 100000]")
-    require(2 <= cfg.points <= 1000, f"--points {cfg.points} is out of range [2, 1000]")
+    check_strand_options(cfg)
 
-    setup = setup_extraction(cfg.resolution, cfg.checkpoint, cfg.flame, cfg.flame_masks, cfg.depth, cfg.device,
-                             teacher=cfg.teacher, teacher_checkpoint=cfg.teacher_checkpoint)
+    setup = setup_extraction(cfg)
     with progress_bar() as bar:
         task = bar.add_task("grow", total=3, status="extracting")
         ex, extract_timings = extract_seed(setup, cfg.seed)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from panohair.errors import require
-from panohair.extract.mesh import face_areas
+from panohair.extract.mesh import face_areas, face_normals
 from panohair.strands.fields import GridField
 from panohair.volume.scalp import ScalpModel
 
@@ -34,12 +34,6 @@ class Roots:
     uv: np.ndarray
 
 
-def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    a, b, c = (vertices[faces[:, k]].astype(np.float64) for k in range(3))
-    n = np.cross(b - a, c - a)
-    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
-
-
 def _covered(field: GridField, points: np.ndarray) -> np.ndarray:
     with torch.no_grad():
         return field(torch.from_numpy(points.astype(np.float32))).numpy() < 0
@@ -55,7 +49,7 @@ def sample_roots(scalp: ScalpModel, volume: GridField, count: int = 10_000, lift
     require(1 <= count <= 1_000_000, f"strand count {count} is out of range [1, 1000000]")
     rng = np.random.default_rng(seed)
     v, f = scalp.vertices, scalp.faces
-    normals = _face_normals(v, f)
+    normals = face_normals(v, f)
     centroids = v[f].mean(1)
     candidates = np.nonzero(scalp.scalp_faces)[0]
     covered = candidates[_covered(volume, centroids[candidates] + lift * normals[candidates])]

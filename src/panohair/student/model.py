@@ -34,8 +34,9 @@ Density (paper Eq. 1, applied to −s; see :mod:`panohair.render.sdf2dens`) uses
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -44,7 +45,7 @@ from torch import Tensor, nn
 from panohair.render.sdf2dens import SDF2Dens
 from panohair.student.trigrid import sample_trigrid
 
-__all__ = ["StudentConfig", "StudentOutput", "Student"]
+__all__ = ["Student", "StudentConfig", "StudentOutput"]
 
 
 @dataclass
@@ -88,7 +89,7 @@ class StudentConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "StudentConfig":
+    def from_dict(cls, d: Mapping[str, Any]) -> StudentConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise ValueError (a checkpoint from another
         model must not load silently)."""
         known = {f.name for f in fields(cls)}
@@ -266,7 +267,7 @@ class Student(nn.Module):
         return self.config.to_dict()
 
     @classmethod
-    def from_config_dict(cls, d: Mapping[str, Any]) -> "Student":
+    def from_config_dict(cls, d: Mapping[str, Any]) -> Student:
         """A freshly initialised student from :meth:`config_dict`'s output (load weights after)."""
         return cls(StudentConfig.from_dict(d))
 

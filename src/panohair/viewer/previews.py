@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from panohair.extract.mesh import vertex_normals
 from panohair.geometry.cameras import camera_centers, orbit_poses
 from panohair.geometry.projection import (
     angle_to_rgb,
@@ -64,21 +65,12 @@ def splat(points: np.ndarray, colours: np.ndarray, camera: torch.Tensor, resolut
     return img.reshape(s, s, 3)
 
 
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    a, b, c = (vertices[faces[:, k]].astype(np.float64) for k in range(3))
-    fn = np.cross(b - a, c - a)
-    vn = np.zeros_like(vertices, dtype=np.float64)
-    for k in range(3):
-        np.add.at(vn, faces[:, k], fn)
-    return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
-
-
 def render_mesh(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor, resolution: int = 256,
                 colours: np.ndarray | None = None) -> np.ndarray:
     """Lambert-shaded splat of a mesh (per-vertex colours, default light grey): (S, S, 3)."""
     if len(faces) == 0:
         return np.full((resolution, resolution, 3), BACKGROUND, np.float32)
-    n = _vertex_normals(vertices, faces)
+    n = vertex_normals(vertices, faces)
     base = np.full((len(vertices), 3), 0.8, np.float32) if colours is None else np.asarray(colours, np.float32)
     eye = camera_centers(camera[None].float())[0].numpy()
     view = eye - vertices
@@ -121,7 +113,7 @@ def render_strands(points: np.ndarray, camera: torch.Tensor, resolution: int = 2
         pts, colours = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32)
     if head is not None and len(head[1]):
         v, f = head
-        n = _vertex_normals(v, f)
+        n = vertex_normals(v, f)
         shade = 0.45 + 0.4 * np.clip(np.abs(n @ LIGHT), 0, 1)
         hv = np.concatenate([v, v[f].mean(1)])
         hc = np.concatenate([np.repeat(shade[:, None], 3, 1), np.repeat(shade[f].mean(1)[:, None], 3, 1)])

@@ -6,12 +6,11 @@ import json
 import time
 from dataclasses import asdict
 
-
 from panohair.config import TeacherRenderConfig
 from panohair.devices import resolve_device
 from panohair.errors import require
-from panohair.geometry.cameras import orbit_poses
 from panohair.eval.metrics import gabor_fidelity
+from panohair.geometry.cameras import orbit_poses
 from panohair.geometry.projection import angle_to_rgb, orientation_legend, with_legend
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.images import contact_sheet, save_png

@@ -70,8 +70,12 @@ import math
 
 import torch
 
-from panohair.teachers.synthetic.params import PARAM_NAMES, StyleParams, params_from_latent
-from panohair.teachers.synthetic.params import latent_from_seed
+from panohair.teachers.synthetic.params import (
+    PARAM_NAMES,
+    StyleParams,
+    latent_from_seed,
+    params_from_latent,
+)
 
 # Fixed geometry (world units).
 CRANIUM_CENTRE = (0.0, 0.05, -0.02)
@@ -179,23 +183,23 @@ class SyntheticHeads:
 
     # ---- construction ------------------------------------------------------------------------
     @classmethod
-    def from_latent(cls, z: torch.Tensor) -> "SyntheticHeads":
+    def from_latent(cls, z: torch.Tensor) -> SyntheticHeads:
         """Heads for latents z (N, 512)."""
         return cls(params_from_latent(z))
 
     @classmethod
-    def from_seed(cls, seed) -> "SyntheticHeads":
+    def from_seed(cls, seed) -> SyntheticHeads:
         """Heads for an int seed or a list of N seeds."""
         return cls(params_from_latent(latent_from_seed(seed)))
 
     def __len__(self) -> int:
         return len(self.params)
 
-    def detach(self) -> "SyntheticHeads":
+    def detach(self) -> SyntheticHeads:
         """The same heads with parameters cut from any autograd graph."""
         return SyntheticHeads(self.params.detach())
 
-    def select(self, index) -> "SyntheticHeads":
+    def select(self, index) -> SyntheticHeads:
         """A sub-batch of heads (int, slice, list or index tensor)."""
         return SyntheticHeads(self.params.select(index))
 

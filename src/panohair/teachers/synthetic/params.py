@@ -164,7 +164,7 @@ class StyleParams:
         return torch.stack([getattr(self, n) for n in PARAM_NAMES], -1)
 
     @classmethod
-    def from_tensor(cls, t: torch.Tensor) -> "StyleParams":
+    def from_tensor(cls, t: torch.Tensor) -> StyleParams:
         """Inverse of :meth:`as_tensor`: t (N, P) → StyleParams."""
         if t.ndim != 2 or t.shape[-1] != NUM_PARAMS:
             raise ValueError(f"expected (N, {NUM_PARAMS}) parameters, got {tuple(t.shape)}")
@@ -177,14 +177,14 @@ class StyleParams:
         hi = torch.tensor([s[2] for s in PARAM_SPECS], dtype=t.dtype, device=t.device)
         return (t - lo) / (hi - lo)
 
-    def to(self, device=None, dtype=None) -> "StyleParams":
+    def to(self, device=None, dtype=None) -> StyleParams:
         """A copy on another device / dtype (differentiable: gradients flow through the cast)."""
         return StyleParams(**{n: getattr(self, n).to(device=device, dtype=dtype) for n in PARAM_NAMES})
 
-    def detach(self) -> "StyleParams":
+    def detach(self) -> StyleParams:
         return StyleParams(**{n: getattr(self, n).detach() for n in PARAM_NAMES})
 
-    def select(self, index) -> "StyleParams":
+    def select(self, index) -> StyleParams:
         """Heads ``index`` (int, slice, list or tensor) as a new StyleParams (a batch)."""
         if isinstance(index, int):
             index = slice(index, index + 1)

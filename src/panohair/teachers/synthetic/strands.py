@@ -27,6 +27,7 @@ import math
 
 import torch
 
+from panohair.strands.grow import resample_polylines
 from panohair.teachers.synthetic.fields import CRANIUM_CENTRE, SyntheticHeads
 
 
@@ -86,23 +87,6 @@ def sample_scalp_roots(heads: SyntheticHeads, n_roots: int,
         if bool((filled >= n_roots).all()):
             return out
     raise RuntimeError("could not find enough scalp roots (is the scalp empty?)")
-
-
-def _resample(poly: torch.Tensor, n_points: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Equal-arclength resampling: poly (N, R, S, 3) (repeated tail points allowed) →
-    ((N, R, n_points, 3), lengths (N, R))."""
-    seg = (poly[..., 1:, :] - poly[..., :-1, :]).norm(dim=-1)  # (N, R, S-1)
-    cum = torch.cat((torch.zeros_like(seg[..., :1]), torch.cumsum(seg, -1)), -1)  # (N, R, S)
-    length = cum[..., -1]
-    t = torch.linspace(0.0, 1.0, n_points, device=poly.device, dtype=poly.dtype)
-    target = (length.unsqueeze(-1) * t).contiguous()  # (N, R, n_points)
-    i1 = torch.searchsorted(cum.contiguous(), target, right=False).clamp(1, poly.shape[-2] - 1)
-    i0 = i1 - 1
-    c0, c1 = cum.gather(-1, i0), cum.gather(-1, i1)
-    w = ((target - c0) / (c1 - c0).clamp_min(1e-12)).clamp(0.0, 1.0).unsqueeze(-1)
-    idx = lambda i: i.unsqueeze(-1).expand(*i.shape, 3)
-    p0, p1 = poly.gather(-2, idx(i0)), poly.gather(-2, idx(i1))
-    return p0 + w * (p1 - p0), length
 
 
 def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 100,
@@ -177,4 +161,4 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
             active = ok
             pts.append(p)
         poly = torch.stack(pts, -2)  # (N, R, S, 3)
-        return _resample(poly, n_points)
+        return resample_polylines(poly, n_points)
