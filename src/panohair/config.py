@@ -83,6 +83,12 @@ class TrainConfig:
     """Step at which the density loss weight δ(t) reaches 0 (paper: 20k)."""
     eikonal: float = 0.1
     """Weight of the eikonal term (our addition; 0 for the paper's exact loss)."""
+    warmup_steps: int = 2000
+    """Geometry warm-up: the first steps train the SDF with the occupancy term alone at 3D points,
+    nothing rendered (≈ 0.1 s a step on CPU); the full distillation follows."""
+    occupancy: float = 1.0
+    """Weight of the occupancy term (our addition, × δ(t): moves the initial sphere onto the
+    teacher's head, which the density L1 cannot do from afar; 0 for the paper's exact loss)."""
     checkpoint_every: int = 100
     """Steps between checkpoints (a killed run loses at most this many)."""
     log_every: int = 10

@@ -22,7 +22,7 @@ def test_parse_seeds():
 
 def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
     cfg = TrainConfig(out=tmp_path / "run", steps=2, student_resolution=16, teacher_resolution=64,
-                      coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2)
+                      coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2, warmup_steps=0)
     Trainer(cfg, teacher=SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))).run()
     args = ["eval", "--checkpoint", str(tmp_path / "run" / "checkpoint.safetensors"), "--seeds", "1000",
             "--views", "2", "--resolution", "64", "--cache", str(tmp_path / "cache")]

@@ -14,6 +14,7 @@ from panohair.train.losses import (
     eikonal_loss,
     hair_bce,
     image_mse,
+    occupancy_bce,
     projection_loss,
     tangential_loss,
     total_loss,
@@ -277,6 +278,29 @@ def test_density_and_image_terms():
         image_mse(x, y[:, :2])
 
 
+def test_occupancy_gradient_does_not_vanish_where_the_density_l1_does():
+    """A surface 10 cm off (10 β): the density L1's pull is ~e^(−10) of its near-surface value,
+    the occupancy term's stays ~1/τ; right signs give a small loss, wrong ones a large one."""
+    from panohair.render.sdf2dens import sdf_to_density
+
+    beta = 0.01
+    s = torch.tensor([0.10], requires_grad=True)  # student: outside by 10 cm; teacher: inside
+    teacher = torch.tensor([1.0])
+    density_l1(sdf_to_density(s, beta), sdf_to_density(torch.tensor([-0.01]), beta)).backward()
+    far_density_grad = s.grad.abs().item()
+    near = torch.tensor([0.0], requires_grad=True)
+    density_l1(sdf_to_density(near, beta), sdf_to_density(torch.tensor([-0.01]), beta)).backward()
+    s.grad = None
+    occupancy_bce(s, teacher).backward()
+    assert s.grad.item() > 0  # a descent step lowers s: the point moves inside
+    assert s.grad.abs().item() > 0.9 / 0.02 and far_density_grad < 1e-3 * near.grad.abs().item()
+    right = occupancy_bce(torch.tensor([-0.1, 0.1]), torch.tensor([1.0, 0.0]))
+    wrong = occupancy_bce(torch.tensor([0.1, -0.1]), torch.tensor([1.0, 0.0]))
+    assert right < 0.01 and wrong > 4.9
+    with pytest.raises(ValueError):
+        occupancy_bce(torch.zeros(3), torch.zeros(2))
+
+
 def test_density_schedule_endpoints():
     assert density_schedule(0, 20000) == 1.0
     assert density_schedule(20000, 20000) == 0.0
@@ -291,7 +315,10 @@ def test_total_loss_combines_weighted_terms():
     terms = {"density": torch.tensor(1.0), "image": torch.tensor(2.0), "projection": torch.tensor(0.5)}
     torch.testing.assert_close(total_loss(terms, w, step=0), torch.tensor(1e-4 + 2.0 + 5.0))
     torch.testing.assert_close(total_loss(terms, w, step=25000), torch.tensor(7.0))
-    parts = weighted_terms({"eikonal": torch.tensor(1.0), "tangential": torch.tensor(0.1)}, w, 0)
+    parts = weighted_terms({"eikonal": torch.tensor(1.0), "tangential": torch.tensor(0.1),
+                            "occupancy": torch.tensor(1.0)}, w, 0)
+    torch.testing.assert_close(parts["occupancy"], torch.tensor(1.0))
+    torch.testing.assert_close(weighted_terms({"occupancy": torch.tensor(1.0)}, w, 25000)["occupancy"], torch.tensor(0.0))
     torch.testing.assert_close(parts["eikonal"], torch.tensor(0.1))
     torch.testing.assert_close(parts["tangential"], torch.tensor(1.0))
     assert total_loss({}, w, 0).item() == 0.0

@@ -16,7 +16,7 @@ SMALL_TEACHER = SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32,
 
 def small(out: Path, **kw) -> TrainConfig:
     base = TrainConfig(out=out, steps=4, student_resolution=16, teacher_resolution=64, coarse_samples=24,
-                       fine_samples=16, hidden=32, checkpoint_every=2, log_every=1, lr=5e-4)
+                       fine_samples=16, hidden=32, checkpoint_every=2, log_every=1, lr=5e-4, warmup_steps=0)
     return replace(base, **kw)
 
 
@@ -65,3 +65,24 @@ def test_export_student_keeps_the_weights_and_drops_the_optimiser(tmp_path):
         assert torch.equal(model.state_dict()[k], v)
     with pytest.raises(InputError, match="not a panohair training checkpoint"):
         export_student(path, tmp_path / "again")
+
+
+def test_warmup_steps_train_the_geometry_alone_and_resume_across_the_boundary(tmp_path):
+    """Warm-up steps log only the occupancy term and move only the geometry trunk; a run resumed
+    inside the warm-up ends bit-equal to an uninterrupted one that crosses into distillation."""
+    trainer = Trainer(small(tmp_path / "w", warmup_steps=50, lr=1e-3), teacher=SyntheticTeacher(SMALL_TEACHER))
+    attributes = {k: v.clone() for k, v in trainer.model.mlp_attributes.state_dict().items()}
+    rows = [trainer.train_step(batch_step=0) for _ in range(20)]
+    assert set(k for k in rows[0] if k.startswith("raw/")) == {"raw/occupancy"}
+    assert rows[-1]["raw/occupancy"] < 0.95 * rows[0]["raw/occupancy"], [r["raw/occupancy"] for r in rows]
+    for k, v in trainer.model.mlp_attributes.state_dict().items():
+        assert torch.equal(v, attributes[k]), k
+    assert trainer.image_grid() is None
+
+    straight = Trainer(small(tmp_path / "a", warmup_steps=2), teacher=SyntheticTeacher(SMALL_TEACHER))
+    full = straight.run()
+    assert "raw/projection" in full[-1] and "raw/projection" not in full[0]
+    Trainer(small(tmp_path / "b", warmup_steps=2, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    resumed = Trainer(small(tmp_path / "b", warmup_steps=2, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    rest = resumed.run()
+    assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]

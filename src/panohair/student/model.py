@@ -56,7 +56,12 @@ class StudentConfig:
     layers (each Linear + Softplus; ≥ 1). sphere_centre, sphere_radius: the initial sphere of the
     SDF (world units; a head-sized sphere slightly above and behind the origin). beta_init,
     beta_min: the SDF → density β (:class:`panohair.render.sdf2dens.SDF2Dens`). box_warp: the
-    tri-grid's world extent (PanoHead: 1, features in [-0.5, 0.5]³).
+    tri-grid's world extent (PanoHead: 1, features in [-0.5, 0.5]³). feature_scale: a constant
+    factor on the sampled features before the MLP, for a teacher whose features are far from unit
+    scale (the synthetic teacher's are distances of ~0.1 averaged over three planes: at ×1 a
+    softplus MLP sees them in its linear range and learns the surface slowly; measured on 16
+    latents, 600 occupancy-only steps reach occupancy IoU 0.70–0.81 on unseen latents at ×1 and
+    0.92 at ×10). PanoHead: 1.
     """
 
     feature_dim: int = 32
@@ -67,6 +72,7 @@ class StudentConfig:
     beta_init: float = 0.01
     beta_min: float = 1e-4
     box_warp: float = 1.0
+    feature_scale: float = 1.0
 
     def __post_init__(self) -> None:
         self.sphere_centre = tuple(float(v) for v in self.sphere_centre)
@@ -79,6 +85,8 @@ class StudentConfig:
             )
         if not self.sphere_radius > 0:
             raise ValueError(f"sphere_radius must be positive, got {self.sphere_radius}")
+        if not self.feature_scale > 0:
+            raise ValueError(f"feature_scale must be positive, got {self.feature_scale}")
         if not self.box_warp > 0:
             raise ValueError(f"box_warp must be positive, got {self.box_warp}")
 
@@ -176,7 +184,8 @@ class Student(nn.Module):
     def _features(self, trigrid: Tensor, points: Tensor) -> Tensor:
         """Tri-grid features f (N, M, C) at points (N, M, 3)."""
         self._check(trigrid, points)
-        return sample_trigrid(trigrid, points, self.config.box_warp)
+        f = sample_trigrid(trigrid, points, self.config.box_warp)
+        return f if self.config.feature_scale == 1.0 else f * self.config.feature_scale
 
     def _sphere(self, points: Tensor) -> Tensor:
         """|x − c0| − r0: (N, M)."""

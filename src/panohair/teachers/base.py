@@ -47,3 +47,7 @@ class Teacher(Protocol):
 
     def density(self, z: Tensor, points: Tensor) -> Tensor:
         """Volume density (N, M) at world points (N, M, 3), the target of the density loss."""
+
+    def surface_density(self, beta: float) -> float:
+        """The density at which the teacher's surface lies (inside where density is above it),
+        for ``density(..., beta=beta)``: the target of the occupancy term."""

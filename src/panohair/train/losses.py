@@ -31,6 +31,7 @@ __all__ = [
     "TERM_NAMES",
     "LossWeights",
     "density_l1",
+    "occupancy_bce",
     "density_schedule",
     "eikonal_loss",
     "hair_bce",
@@ -41,7 +42,7 @@ __all__ = [
     "weighted_terms",
 ]
 
-TERM_NAMES = ("density", "image", "hair", "tangential", "projection", "eikonal")
+TERM_NAMES = ("density", "occupancy", "image", "hair", "tangential", "projection", "eikonal")
 """The loss-term names :func:`total_loss` accepts."""
 
 
@@ -69,6 +70,7 @@ class LossWeights:
     tangential: float = 10.0
     projection: float = 10.0
     eikonal: float = 0.1
+    occupancy: float = 1.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -196,6 +198,23 @@ def tangential_loss(orientation: Tensor, normal: Tensor, weight: Tensor | None =
     n = normal.to(o) / _safe_norm(normal.to(o), keepdim=True)
     cos = (o * n).sum(-1).abs()
     return _weighted_mean(cos, weight)
+
+
+OCCUPANCY_SCALE = 0.02
+"""τ of :func:`occupancy_bce` (world units): the SDF distance over which the logistic turns."""
+
+
+def occupancy_bce(sdf: Tensor, teacher_inside: Tensor, scale: float = OCCUPANCY_SCALE) -> Tensor:
+    """Occupancy term (ours; see :class:`LossWeights`): mean BCE(sigmoid(−s/τ), inside).
+
+    sdf: (...) the student's SDF at sample points; teacher_inside: (...) 1 where the teacher's
+    density is above its surface density, else 0 (or soft values in [0, 1]). Returns a scalar,
+    small when the signs agree by more than τ; for a wrong sign its gradient in s tends to 1/τ
+    per point however far the surfaces are apart.
+    """
+    if sdf.shape != teacher_inside.shape:
+        raise ValueError(f"sdf and teacher_inside shapes differ: {tuple(sdf.shape)} vs {tuple(teacher_inside.shape)}")
+    return F.binary_cross_entropy_with_logits(-sdf / scale, teacher_inside.to(sdf))
 
 
 def eikonal_loss(grad: Tensor, weight: Tensor | None = None) -> Tensor:
@@ -343,14 +362,15 @@ def weighted_terms(
         if name not in TERM_NAMES:
             raise KeyError(f"unknown loss term {name!r}; expected one of {TERM_NAMES}")
         lam = float(getattr(weights, name))
-        if name == "density":
+        if name in ("density", "occupancy"):
             lam *= density_schedule(step, weights.density_decay_end)
         out[name] = value * lam
     return out
 
 
 def total_loss(terms: Mapping[str, Tensor], weights: LossWeights, step: int) -> Tensor:
-    """Paper Eq. 4 (+ our eikonal term): Σ λ_name · term, with λ_density × δ(step).
+    """Paper Eq. 4 (+ our eikonal and occupancy terms): Σ λ_name · term, with λ_density and
+    λ_occupancy × δ(step).
 
     terms: {name: scalar tensor} (any subset of :data:`TERM_NAMES`; missing terms count 0);
     weights: :class:`LossWeights`; step: the training iteration t. Returns a scalar tensor (a

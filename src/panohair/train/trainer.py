@@ -12,7 +12,7 @@ One step (per process):
    depth maps say which of those points each view sees. This makes a step about 1.6× cheaper than
    rendering all k views, at the same supervision of the orientations.
 4. Loss (train/losses.py): λ1·δ(t)·density L1 + λ2·image MSE + λ3·hair BCE + λ4·L_tan + λ5·L_proj
-   (+ eikonal). Under torchrun the gradients are all-reduced (averaged) before the Adam step.
+   (+ our eikonal term and our occupancy term, the latter also × δ(t)). Under torchrun the gradients are all-reduced (averaged) before the Adam step.
 
 Checkpoints (safetensors + JSON, atomic) every ``checkpoint_every`` steps hold the student, the
 optimiser and the step; ``--resume`` continues bit-exactly (tests/train/test_trainer.py).
@@ -59,6 +59,7 @@ from panohair.train.losses import (
     eikonal_loss,
     hair_bce,
     image_mse,
+    occupancy_bce,
     projection_loss,
     tangential_loss,
     total_loss,
@@ -107,6 +108,54 @@ def teacher_targets(teacher, z: Tensor, cameras: Tensor, resolution: int, size: 
         return out
 
 
+WARMUP_LATENT_EVERY = 8
+"""Warm-up steps that share one latent draw (and its tri-grid)."""
+OCCUPANCY_BOX = 0.5
+"""Half-size of the cube (world units) the occupancy term draws its uniform points from: the
+region that holds the teacher's head and hair (PanoHead's [−0.5, 0.5]³ box)."""
+OCCUPANCY_POINTS = 8192
+"""Points per latent for the occupancy term: this many uniform in the box, as many from the
+student's ray samples (which lie where its surface is, or should move to)."""
+
+
+def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float) -> Tensor:
+    """Occupancy BCE at world points (B, M, 3) against the teacher's inside/outside there."""
+    with torch.no_grad():
+        inside = (teacher.density(z, points, beta=beta) > teacher.surface_density(beta)).float()
+    return occupancy_bce(model.sdf(trigrid, points), inside)
+
+
+def _box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
+    return (torch.rand(n_lat, count, 3, generator=generator) * 2 - 1).to(device) * OCCUPANCY_BOX
+
+
+def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins: Tensor, dirs: Tensor,
+                   out, beta: float, generator: torch.Generator) -> Tensor:
+    """The occupancy BCE (train/losses.py) at uniform box points and a random subset of the
+    rendered rays' samples. origins, dirs: (B, R, 3); out: the student's RenderOutput."""
+    n_lat = z.shape[0]
+    box = _box_points(n_lat, OCCUPANCY_POINTS, generator, trigrid.device)
+    ts = out.t_samples.detach().reshape(n_lat, -1)
+    pick = torch.randint(0, ts.shape[1], (n_lat, OCCUPANCY_POINTS), generator=generator).to(trigrid.device)
+    ray = (pick // out.t_samples.shape[-1])[..., None].expand(-1, -1, 3)
+    on_rays = origins.gather(1, ray) + ts.gather(1, pick)[..., None] * dirs.gather(1, ray)
+    return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays], dim=1), beta)
+
+
+def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
+    """A geometry warm-up step: the occupancy term alone at uniform box points, nothing rendered.
+
+    The paper's density term already supervises the SDF at 3D points; what it cannot do is reach a
+    surface many β away (train/losses.py LossWeights). A few thousand such steps (≈ 0.1 s each
+    on 2 CPU cores, against ≈ 5 s for a rendered step) put the student's surface onto the
+    teacher's before the image, label and orientation terms start, which all read the student's
+    surface points.
+    """
+    beta = float(model.sdf2dens.beta.detach())
+    points = _box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
+    return {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta)}, {"beta": beta}
+
+
 def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, cameras: Tensor,
                        targets: dict[str, Tensor], cfg: TrainConfig, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
     """The loss terms of one step. trigrid: (B, 3, 32, D, H, W); cameras (B·k, 25), k views per
@@ -138,6 +187,8 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
         mids = origins[:, :, None] + out.t[..., None] * dirs[:, :, None]
         teacher_density = teacher.density(z, mids.reshape(n_lat, -1, 3), beta=float(beta))
     terms["density"] = density_l1(out.density.reshape(n_lat, -1), teacher_density)
+    if cfg.occupancy > 0:
+        terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta), generator)
     terms["image"] = image_mse(image, targets["image"][first])
     # Labels are learnt where the student has a surface; the silhouette itself is the image and
     # density terms' job (a missed pixel has no label to correct).
@@ -202,9 +253,10 @@ class Trainer:
         self.teacher = teacher
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(cfg.seed)
-            self.model = Student(StudentConfig(hidden=cfg.hidden)).to(self.device)
+            self.model = Student(StudentConfig(hidden=cfg.hidden, feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.weights = LossWeights(density_decay_end=cfg.density_decay_end, eikonal=cfg.eikonal,
+                                   occupancy=cfg.occupancy,
                                    tangential=LossWeights.tangential if cfg.tangential else 0.0)
         self.step = 0
         self.out = ensure_dir(cfg.out) if self.rank == 0 else Path(cfg.out)
@@ -252,6 +304,14 @@ class Trainer:
         """
         cfg = self.cfg
         g = step_generator(cfg.seed, self.rank, self.step if batch_step is None else batch_step)
+        if self.step < cfg.warmup_steps:
+            z, trigrid = self._warmup_latents(self.step if batch_step is None else batch_step)
+            terms, info = warmup_terms(self.model, self.teacher, z, trigrid, g)
+            loss = total_loss(terms, self.weights, self.step)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self._all_reduce()
+            return loss.detach(), terms, info
         z = torch.randn(cfg.latents_per_step, 512, generator=g).to(self.device)
         cameras = torch.cat([sample_overlapping_views(cfg.views, g) for _ in range(cfg.latents_per_step)]).to(self.device)
         with torch.no_grad():
@@ -264,6 +324,24 @@ class Trainer:
         info["teacher_hair"] = targets["hair"][first][:, None]
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        self._all_reduce()
+        return loss.detach(), terms, info
+
+    def _warmup_latents(self, step: int) -> tuple[Tensor, Tensor]:
+        """The latents and tri-grids of a warm-up step: a fresh draw every WARMUP_LATENT_EVERY
+        steps (a tri-grid costs ≈ 1.7 s on one core, the step itself ≈ 0.1 s), drawn from the
+        generator of the block's first step, so resuming anywhere gives the same ones."""
+        block = step // WARMUP_LATENT_EVERY
+        cached = getattr(self, "_warmup_cache", None)
+        if cached is None or cached[0] != block:
+            g = step_generator(self.cfg.seed, self.rank, block * WARMUP_LATENT_EVERY)
+            z = torch.randn(self.cfg.latents_per_step, 512, generator=g).to(self.device)
+            with torch.no_grad():
+                cached = (block, z, self.teacher.trigrid(z))
+            self._warmup_cache = cached
+        return cached[1], cached[2]
+
+    def _all_reduce(self) -> None:
         if self.world > 1:
             # Averaging by hand (rather than DistributedDataParallel's hooks) keeps the double
             # backward through the SDF gradient (L_tan, eikonal) out of DDP's bucketing.
@@ -272,7 +350,6 @@ class Trainer:
                     p.grad = torch.zeros_like(p)
                 dist.all_reduce(p.grad)
                 p.grad /= self.world
-        return loss.detach(), terms, info
 
     def train_step(self, batch_step: int | None = None) -> dict[str, float]:
         """One optimisation step; returns the logged scalars."""
@@ -288,14 +365,16 @@ class Trainer:
         if finite:
             row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
             row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
-        row.update({"beta": info["beta"], "hit_share": info["hit_share"]})
+        row.update({k: info[k] for k in ("beta", "hit_share") if k in info})
         self.last_info = info
         return row
 
-    def image_grid(self) -> Tensor:
+    def image_grid(self) -> Tensor | None:
         """(3, 2s, 2s) grid of the last step's first view: teacher I⁺ | student render over
         teacher hair mask | student hair probability at its surface points."""
         info = self.last_info
+        if "student_image" not in info:  # a warm-up step renders nothing
+            return None
         grey = lambda m: m[0].expand(3, -1, -1)
         top = torch.cat([info["teacher_image"][0], info["student_image"][0]], dim=-1)
         bottom = torch.cat([grey(info["teacher_hair"]), grey(info["student_hair"])], dim=-1)
@@ -324,9 +403,12 @@ class Trainer:
                         for key, value in row.items():
                             if key != "step":
                                 writer.add_scalar(key, value, self.step)
+                grid = None
                 if writer is not None and (self.step % cfg.image_every == 0 or self.step == cfg.steps):
+                    grid = self.image_grid()
+                if grid is not None:
                     writer.add_image("first view: teacher | student (top), hair masks (bottom)",
-                                     self.image_grid(), self.step)
+                                     grid, self.step)
                 if self.step % cfg.checkpoint_every == 0 or self.step == cfg.steps:
                     self.save()
         if writer is not None:

@@ -175,6 +175,11 @@ class PanoHeadTeacher:
         student's Eq. 1 scale) is accepted for the protocol and unused: PanoHead has no SDF."""
         return F.softplus(self.query(z, points)["sigma"] - 1)
 
+    def surface_density(self, beta: float | None = None) -> float:
+        """softplus(10 − 1): the raw σ level 10 at which PanoHead's own shape export places the
+        surface (reference/panohead.md); ``beta`` is unused."""
+        return float(F.softplus(torch.tensor(9.0)))
+
     @torch.no_grad()
     def images(self, z: Tensor, cameras: Tensor) -> dict[str, Tensor]:
         """PanoHead's synthesis outputs (image ∈ ≈[−1, 1] at 512², image_raw, image_depth,

@@ -92,6 +92,9 @@ class SyntheticTeacher:
     z_dim = 512
     background = BACKGROUND
     """Grey level behind the head in I⁺; the student composites its renders over the same."""
+    feature_scale = 10.0
+    """The student's feature scale for this teacher (student/model.py StudentConfig): the tri-grid
+    holds world distances of ~0.1, seen by the decoder as a plane average (⅓ each)."""
 
     def __init__(self, config: SyntheticTeacherConfig = SyntheticTeacherConfig(), device="cpu"):
         self.config = config
@@ -134,6 +137,10 @@ class SyntheticTeacher:
     def density(self, z: Tensor, points: Tensor, beta: float | None = None) -> Tensor:
         """Eq. 1 density (N, M) of the exact SDF at points (N, M, 3)."""
         return sdf_to_density(self.heads(z).sdf(points.to(self.device)), self.config.beta if beta is None else beta)
+
+    def surface_density(self, beta: float | None = None) -> float:
+        """σ at s = 0 for Eq. 1 with this β: (1/β)·Ψ(0) = 1/(2β)."""
+        return 0.5 / (self.config.beta if beta is None else beta)
 
     # ------------------------------------------------------------------ surface finding
     def _trace(self, heads: SyntheticHeads, grid: Tensor, origins: Tensor, dirs: Tensor,
