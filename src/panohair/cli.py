@@ -53,6 +53,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.interpolate:run",
         "semantics, hair volume and strands along the line between two latents, with a contact sheet",
     ),
+    "invert": Command(
+        config.InvertConfig,
+        "panohair.invert.pipeline:run",
+        "a photo to its hairstyle: pivotal tuning inversion, then the full pipeline",
+    ),
     "extract": Command(
         config.ExtractConfig,
         "panohair.extract.pipeline:run",

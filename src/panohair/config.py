@@ -215,6 +215,38 @@ class GenerateConfig(StrandOptions):
 
 
 @dataclass
+class InvertConfig(StrandOptions):
+    """A photo → its hairstyle, by Pivotal Tuning Inversion: stage 1 finds the latent whose render
+    matches the photo (L2 + SSIM), stage 2 fine-tunes the generator around it; then the full
+    pipeline. Writes DIR/input.png, DIR/reconstruction.png, DIR/latent.safetensors,
+    DIR/generator_tuned.safetensors, DIR/novel_views.png, DIR/hair_mask.png, DIR/orientation.png,
+    DIR/loss_curves.png, everything ``generate`` writes, and DIR/report.json."""
+
+    image: Annotated[Path | None, tyro.conf.arg(metavar="PHOTO")] = None
+    """Required: the photo (PNG, JPEG, WebP, BMP, TIFF; colour; at least 64 px on its shorter side); it is
+    centre-cropped to a square and resized to --invert-resolution."""
+    out: Path = Path("out/invert")
+    """Output folder."""
+    camera: Path | None = None
+    """The photo's camera: a JSON list of 25 numbers (4x4 cam2world + 3x3 intrinsics), {"camera":
+    [...]}, or PanoHead's dataset.json (the entry named like the photo). Default: frontal."""
+    invert_resolution: int = 128
+    """Render size of the inversion (the photo is resized to it)."""
+    latent_steps: int = 60
+    """Stage 1 (latent) Adam steps."""
+    tune_steps: int = 15
+    """Stage 2 (generator fine-tuning) Adam steps."""
+    starts: int = 24
+    """Random latents tried to start stage 1."""
+    seed: int = 0
+    """Seed of the random starts and of the strands."""
+    resolution: int = 256
+    """Extraction grid points per axis over [-0.75, 0.75]³ (32 to 1024)."""
+    preview_resolution: int = 256
+    """Size of each preview and novel view in pixels."""
+
+
+@dataclass
 class ConvertPanoHeadConfig:
     """Convert an official PanoHead checkpoint (.pkl) to safetensors + JSON, safely: the pickle is
     read by a restricted unpickler that never runs code from the file (the embedded module source

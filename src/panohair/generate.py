@@ -18,7 +18,7 @@ from panohair.config import GenerateConfig
 from panohair.errors import require
 from panohair.extract.pipeline import (
     Extraction,
-    extract_seed,
+    extract_z,
     setup_extraction,
     write_extraction,
 )
@@ -32,7 +32,7 @@ from panohair.strands.pipeline import (
     write_strand_files,
 )
 
-__all__ = ["run", "write_previews"]
+__all__ = ["generate_latent", "run", "write_previews"]
 
 HAIR_COLOUR = np.array([0.55, 0.33, 0.18], np.float32)
 
@@ -86,8 +86,39 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, model, out: Pat
     return [f"previews/{n}" for n in sheets]
 
 
+def generate_latent(setup, z: torch.Tensor, out: Path, strands: int, points: int, seed: int,
+                    preview_resolution: int, bar=None) -> dict:
+    """Everything ``generate`` writes, for latent z (1, 512) with setup's teacher and student.
+    Returns the report (without settings); ``bar`` a (progress, task) pair advanced 4 steps."""
+    def advance(status: str) -> None:
+        if bar is not None:
+            bar[0].update(bar[1], advance=1, status=status)
+
+    ex, timings = extract_z(setup, z)
+    advance("strands")
+    grown = grow_from_extraction(ex, count=strands, n_points=points, seed=seed)
+    timings.update(grown.timings)
+    advance("writing meshes and strands")
+    t = time.perf_counter()
+    counts = write_extraction(ex, out)
+    files = write_strand_files(grown, out) if len(grown.points) else []
+    timings["write"] = time.perf_counter() - t
+    advance("previews")
+    t = time.perf_counter()
+    previews = write_previews(ex, grown, setup.teacher, setup.model, out, preview_resolution)
+    timings["previews"] = time.perf_counter() - t
+    advance("done")
+    return {"scalp": {"model": ex.scalp.name, "universal_fit": ex.scalp.fit},
+            "timings_seconds": {"setup": round(setup.seconds, 3), **{k: round(v, 3) for k, v in timings.items()}},
+            "strands": {"count": len(grown.points), "points_per_strand": points, "files": files,
+                        "length_median": float(np.median(grown.lengths)) if len(grown.lengths) else 0.0},
+            "previews": previews, **counts}
+
+
 def run(cfg: GenerateConfig) -> None:
     """``panohair generate``."""
+    from panohair.teachers.registry import seed_latent
+
     check_strand_options(cfg)
     require(64 <= cfg.preview_resolution <= 1024, f"--preview-resolution {cfg.preview_resolution} is out of range [64, 1024]")
     ensure_dir(cfg.out)
@@ -95,27 +126,10 @@ def run(cfg: GenerateConfig) -> None:
     t_all = time.perf_counter()
     with progress_bar() as bar:
         task = bar.add_task("generate", total=4, status="head and hair volume")
-        ex, timings = extract_seed(setup, cfg.seed)
-        bar.update(task, completed=1, status="strands")
-        grown = grow_from_extraction(ex, count=cfg.strands, n_points=cfg.points, seed=cfg.seed)
-        timings.update(grown.timings)
-        bar.update(task, completed=2, status="writing meshes and strands")
-        t = time.perf_counter()
-        counts = write_extraction(ex, cfg.out)
-        files = write_strand_files(grown, cfg.out) if len(grown.points) else []
-        timings["write"] = time.perf_counter() - t
-        bar.update(task, completed=3, status="previews")
-        t = time.perf_counter()
-        previews = write_previews(ex, grown, setup.teacher, setup.model, cfg.out, cfg.preview_resolution)
-        timings["previews"] = time.perf_counter() - t
-        bar.update(task, completed=4, status="done")
+        body = generate_latent(setup, seed_latent(setup.teacher, cfg.seed), cfg.out, cfg.strands, cfg.points,
+                               cfg.seed, cfg.preview_resolution, bar=(bar, task))
     total = time.perf_counter() - t_all
-    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
-              "scalp": {"model": ex.scalp.name, "universal_fit": ex.scalp.fit},
-              "timings_seconds": {"setup": round(setup.seconds, 3), **{k: round(v, 3) for k, v in timings.items()}},
-              "total_seconds": round(total + setup.seconds, 3),
-              "strands": {"count": len(grown.points), "points_per_strand": cfg.points, "files": files,
-                          "length_median": float(np.median(grown.lengths)) if len(grown.lengths) else 0.0},
-              "previews": previews, **counts}
+    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()}, **body,
+              "total_seconds": round(total + setup.seconds, 3)}
     write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
-    print(json.dumps({"out": str(cfg.out), "total_seconds": report["total_seconds"], "strands": len(grown.points)}))
+    print(json.dumps({"out": str(cfg.out), "total_seconds": report["total_seconds"], "strands": report["strands"]["count"]}))

@@ -7,11 +7,10 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
+from test_trainer import SMALL_TEACHER, small
 
 from panohair.teachers.synthetic.teacher import SyntheticTeacher
 from panohair.train.trainer import Trainer
-
-from test_trainer import SMALL_TEACHER, small
 
 
 def _free_port() -> int:

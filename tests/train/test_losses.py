@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import pytest
@@ -65,9 +66,9 @@ def _scene(seed=0, m=400, k=3, s=256, dtype=torch.float32):
         gabor_theta[i, pix[i]] = theta[i]
         gabor_weight[i, pix[i]] = 1.0
         depth[i, pix[i]] = dist[i]
-    return dict(points=p, normals=n, orient=o, cams=cams, theta=theta, pix=pix, dist=dist,
-                gabor_theta=gabor_theta.reshape(kk, s, s), gabor_weight=gabor_weight.reshape(kk, s, s),
-                depth=depth.reshape(kk, s, s))
+    return {"points": p, "normals": n, "orient": o, "cams": cams, "theta": theta, "pix": pix, "dist": dist,
+                "gabor_theta": gabor_theta.reshape(kk, s, s), "gabor_weight": gabor_weight.reshape(kk, s, s),
+                "depth": depth.reshape(kk, s, s)}
 
 
 def _loss(sc, orient=None, **kw):
@@ -307,7 +308,7 @@ def test_density_schedule_endpoints():
     assert density_schedule(50000, 20000) == 0.0
     assert abs(density_schedule(10000, 20000) - 0.5) < 1e-12
     vals = [density_schedule(t, 20000) for t in range(0, 20001, 1000)]
-    assert all(u >= v for u, v in zip(vals, vals[1:]))
+    assert all(u >= v for u, v in itertools.pairwise(vals))
 
 
 def test_total_loss_combines_weighted_terms():

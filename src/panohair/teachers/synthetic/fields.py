@@ -216,7 +216,7 @@ class SyntheticHeads:
         self._check(x)
         P = {n: getattr(self.params, n).to(device=x.device, dtype=x.dtype).unsqueeze(-1)
              for n in PARAM_NAMES}
-        cx, cy, cz = CRANIUM_CENTRE
+        _cx, cy, cz = CRANIUM_CENTRE
         ax, ay, az = P["cranium_ax"], P["cranium_ay"], P["cranium_az"]
 
         def z_front(xv, yv):  # z of the cranium's front surface at (xv, yv)
@@ -270,7 +270,7 @@ class SyntheticHeads:
 
     def _head(self, px, py, pz, P):
         """(head_sdf, cranium_sdf, neck_sdf), each (N, M)."""
-        cx, cy, cz = CRANIUM_CENTRE
+        _cx, _cy, cz = CRANIUM_CENTRE
         cran = self._cranium(px, py, pz, P)
         drop = P["jaw_drop"]
         # lower face and chin
@@ -370,7 +370,7 @@ class SyntheticHeads:
     def _hair_parts(self, px, py, pz, P, cran=None, neck=None):
         """(shell, shell_wall, curtain, curtain_wall), each (N, M): the two hair solids with their
         cuts, and their walls alone (the cuts can only raise a wall: part ≥ wall)."""
-        cx, cy, cz = CRANIUM_CENTRE
+        _cx, cy, cz = CRANIUM_CENTRE
         base = self._scalp_base(px, py, pz, P, cran, neck)
         cut = self._hairline_cut(px, py, pz, P)
         shell_wall = base - self._thickness(py, P)

@@ -173,8 +173,7 @@ class StyleParams:
     def quantiles(self) -> torch.Tensor:
         """(N, P) quantiles q = (p − lo)/(hi − lo) ∈ (0, 1) (= Φ(u) for parameters from a latent)."""
         t = self.as_tensor()
-        lo = torch.tensor([s[1] for s in PARAM_SPECS], dtype=t.dtype, device=t.device)
-        hi = torch.tensor([s[2] for s in PARAM_SPECS], dtype=t.dtype, device=t.device)
+        lo, hi = param_bounds(t.dtype, t.device)
         return (t - lo) / (hi - lo)
 
     def to(self, device=None, dtype=None) -> StyleParams:
@@ -191,6 +190,13 @@ class StyleParams:
         return StyleParams(**{n: getattr(self, n)[index] for n in PARAM_NAMES})
 
 
+def param_bounds(dtype=torch.float32, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """(lo, hi), each (P,): every parameter's range in PARAM_SPECS order."""
+    lo = torch.tensor([s[1] for s in PARAM_SPECS], dtype=dtype, device=device)
+    hi = torch.tensor([s[2] for s in PARAM_SPECS], dtype=dtype, device=device)
+    return lo, hi
+
+
 def params_from_latent(z: torch.Tensor) -> StyleParams:
     """Decode latents into style parameters.
 
@@ -204,8 +210,7 @@ def params_from_latent(z: torch.Tensor) -> StyleParams:
         raise ValueError(f"expected latents of shape (N, {LATENT_DIM}), got {tuple(z.shape)}")
     m = projection_matrix(z.device, z.dtype)
     q = torch.special.ndtr(z @ m.t())  # (N, P), uniform on (0, 1) for z ~ N(0, I)
-    lo = torch.tensor([s[1] for s in PARAM_SPECS], dtype=z.dtype, device=z.device)
-    hi = torch.tensor([s[2] for s in PARAM_SPECS], dtype=z.dtype, device=z.device)
+    lo, hi = param_bounds(z.dtype, z.device)
     return StyleParams.from_tensor(lo + (hi - lo) * q)
 
 

@@ -123,7 +123,7 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         frac = depth[0] + (depth[1] - depth[0]) * torch.rand(n, r, generator=generator).to(roots)
         p = roots + (frac * thick).unsqueeze(-1) * nrm
         s0 = heads.hair_sdf(p)  # the level each strand keeps
-        n_steps = int(math.ceil(max_length / step))
+        n_steps = math.ceil(max_length / step)
         F = heads.flow(p)
         d_prev = F["orientation"]
         # stop once the cuts bound the strand's level set: the excess over the wall grows by 1e-3

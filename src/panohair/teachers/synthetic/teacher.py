@@ -54,6 +54,11 @@ from panohair.student.trigrid import PLANE_AXES
 from panohair.supervision.gabor import orientation_map
 from panohair.teachers.base import TeacherRender
 from panohair.teachers.synthetic.fields import STRIPE_WAVELENGTH, SyntheticHeads
+from panohair.teachers.synthetic.params import (
+    StyleParams,
+    param_bounds,
+    projection_matrix,
+)
 
 LIGHTS = ((0.25, 0.5, 0.83), (-0.3, 0.45, -0.84))
 AMBIENT = 0.45
@@ -100,16 +105,31 @@ class SyntheticTeacher:
         self.config = config
         self.device = torch.device(device)
         self._grids: OrderedDict[bytes, Tensor] = OrderedDict()
+        self.param_offset: Tensor | None = None
+        """(P,) offsets added to every style parameter's quantile Φ(u) (params.py), or None: the
+        only "weights" of this generator, which pivotal tuning (invert/) fine-tunes. Quantiles
+        with an offset may leave (0, 1), so a tuned head can leave the family's ranges."""
 
     # ------------------------------------------------------------------ fields and caches
     def heads(self, z: Tensor) -> SyntheticHeads:
-        return SyntheticHeads.from_latent(z.to(self.device))
+        z = z.to(self.device)
+        if self.param_offset is None:
+            return SyntheticHeads.from_latent(z)
+        lo, hi = param_bounds(z.dtype, z.device)
+        q = torch.special.ndtr(z @ projection_matrix(z.device, z.dtype).t()) + self.param_offset.to(z)
+        return SyntheticHeads(StyleParams.from_tensor(lo + (hi - lo) * q))
+
+    def _cache_key(self, zi: Tensor) -> bytes:
+        key = zi.cpu().numpy().tobytes()
+        if self.param_offset is not None:
+            key += self.param_offset.detach().to("cpu", torch.float32).numpy().tobytes()
+        return key
 
     def sdf_grid(self, z: Tensor) -> Tensor:
         """Exact SDF on the cached grid: (N, 1, G, G, G) indexed [n, 0, k(z), j(y), i(x)]."""
         out = []
         for zi in z.detach().to(self.device, torch.float32):
-            key = zi.cpu().numpy().tobytes()
+            key = self._cache_key(zi)
             if key not in self._grids:
                 self._grids[key] = self._build_grid(zi[None])
                 if len(self._grids) > self.config.cache_size:
@@ -304,6 +324,37 @@ class SyntheticTeacher:
         if gabor:
             out.gabor = orientation_map(out.image.detach())
         return out
+
+    def render_soft(self, z: Tensor, cameras: Tensor, resolution: int, tau: float = 0.004) -> Tensor:
+        """I⁺ (N, 3, S, S) with a soft silhouette, for inversion (invert/pti.py).
+
+        In :meth:`render` a ray that misses the head is background whatever z is, so an image loss
+        cannot grow the silhouette and pulls it in only through grazing rays. Here a ray that
+        misses is painted, with opacity sigmoid(−s_min/τ), the lit colour of its point closest to
+        the surface (s_min: the SDF's minimum along the ray, found on the cached grid and evaluated
+        exactly there, so it is differentiable in z). Rays that hit are as in :meth:`render`.
+        """
+        out = self.render(z, cameras, resolution, gabor=False)
+        cfg = self.config
+        hit = out.extras["hit"]
+        origins, dirs = camera_rays(cameras.to(self.device, torch.float32), resolution)
+        heads, grid = self.heads(z.to(self.device)), self.sdf_grid(z)
+        t = torch.linspace(cfg.near, cfg.far, 64, device=origins.device)
+        with torch.no_grad():
+            pts = origins[:, :, None] + t[None, None, :, None] * dirs[:, :, None]
+            coarse = self._grid_lookup(grid, pts.reshape(origins.shape[0], -1, 3)).reshape(*origins.shape[:2], -1)
+            t_min = t[coarse.argmin(-1)]
+        p = origins + t_min[..., None] * dirs
+        sdf, g = heads.sdf_grad(p)
+        lights = _light_dirs(p.device, p.dtype)
+        shade = AMBIENT + (1 - AMBIENT) * (F.normalize(g, dim=-1) @ lights.T).clamp_min(0).sum(-1).clamp_max(1)
+        wavelength = STRIPE_WAVELENGTH * (512 / resolution if cfg.texture_lod else 1.0)
+        colour = (heads.albedo(p, wavelength) * shade[..., None]).clamp(0, 1)
+        alpha = torch.sigmoid(-sdf / tau)[..., None]
+        edge = alpha * colour + (1 - alpha) * BACKGROUND
+        n, s = hit.shape[0], resolution
+        edge = edge.reshape(n, s, s, 3).permute(0, 3, 1, 2)
+        return torch.where(hit.reshape(n, 1, s, s), out.image, edge)
 
     # ------------------------------------------------------------------ tri-grid
     @torch.no_grad()

@@ -1,0 +1,1 @@
+"""Inversion of a photo into a generative head model (`panohair invert`)."""
