@@ -48,7 +48,7 @@ def test_ablation_trains_and_tables_the_four_settings(tmp_path):
 
     cfg = EvalConfig(out=tmp_path, seeds="1000", views=1, resolution=64, ablation=True, ablation_steps=1)
     small = {"student_resolution": 16, "teacher_resolution": 64, "coarse_samples": 16, "fine_samples": 8,
-             "hidden": 16, "log_every": 1}
+             "hidden": 16, "log_every": 1, "warmup_steps": 2}
     teacher = SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))
     report = run_ablation(cfg, [1000], "cpu", tmp_path / "cache", tmp_path, teacher=teacher, train_overrides=small)
     assert len(report["settings"]) == 4
@@ -57,3 +57,6 @@ def test_ablation_trains_and_tables_the_four_settings(tmp_path):
     saved = json.loads((tmp_path / "ablation" / "single_view_no_l_tan" / "checkpoint.json").read_text())
     train = saved.get("meta", saved)["train"]
     assert train["single_view"] == "True" and train["tangential"] == "False"
+    # One shared warm-up (2 steps), then ablation_steps of each setting on top of it.
+    assert saved.get("meta", saved)["step"] == 3
+    assert (tmp_path / "ablation" / "warmup" / "checkpoint.json").exists()

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 import os
 import time
 from collections.abc import Mapping
@@ -205,13 +206,26 @@ def run_ablation(cfg: EvalConfig, seeds: list[int], device, cache: Path, out: Pa
     teacher = SyntheticTeacher(device=device) if teacher is None else teacher
     results, report = {}, {"command": "eval --ablation", "config": {k: str(v) for k, v in asdict(cfg).items()},
                            "settings": {}}
+    # The geometry warm-up has no orientation term, so it is the same for all four settings: it
+    # runs once (DIR/ablation/warmup) and each setting starts from a copy of its checkpoint.
+    base = replace(TrainConfig(out=out / "ablation" / "warmup", seed=cfg.ablation_seed, device=str(device)),
+                   **dict(train_overrides or {}))
+    warm = None
+    if base.warmup_steps > 0:
+        wcfg = replace(base, steps=base.warmup_steps, checkpoint_every=max(base.warmup_steps // 4, 1),
+                       resume=(out / "ablation" / "warmup" / "checkpoint.json").exists())
+        Trainer(wcfg, teacher=teacher).run()
+        warm = out / "ablation" / "warmup" / "checkpoint"
     for name, multi, tangential in ABLATIONS:
         slug = name.lower().replace(", ", "_").replace(" ", "_").replace("-", "_")
-        tcfg = TrainConfig(out=out / "ablation" / slug, steps=cfg.ablation_steps, single_view=not multi,
-                           tangential=tangential, seed=cfg.ablation_seed, device=str(device),
-                           checkpoint_every=max(cfg.ablation_steps // 4, 1), resume=(out / "ablation" / slug /
-                                                                                     "checkpoint.json").exists())
-        tcfg = replace(tcfg, **dict(train_overrides or {}))
+        folder = out / "ablation" / slug
+        if warm is not None and not (folder / "checkpoint.json").exists():
+            ensure_dir(folder)
+            for suffix in (".safetensors", ".json"):
+                shutil.copyfile(warm.with_suffix(suffix), folder / ("checkpoint" + suffix))
+        tcfg = replace(base, out=folder, steps=base.warmup_steps + cfg.ablation_steps, single_view=not multi,
+                       tangential=tangential, checkpoint_every=max(cfg.ablation_steps // 4, 1),
+                       resume=(folder / "checkpoint.json").exists())
         t0 = time.perf_counter()
         trainer = Trainer(tcfg, teacher=teacher)
         trainer.run()
