@@ -37,8 +37,37 @@ def test_generate_writes_everything_design_md_lists(tmp_path, student_checkpoint
     (["--teacher", "stylegan"], "unknown teacher 'stylegan'"),
     (["--strands", "0"], "--strands 0"),
     (["--checkpoint", "/nonexistent/ckpt"], "nonexistent"),
+    (["--seeds", "5-2"], "seed range '5-2' is malformed"),
 ])
 def test_generate_bad_input_is_one_line(args, fragment, tmp_path, capsys):
     code = main(["generate", "--out", str(tmp_path / "x"), *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and fragment in err[0], err
+
+
+def test_batch_shards_cover_every_seed_once():
+    from panohair.generate import batch_shard
+
+    seeds = list(range(10, 33))
+    for world in (1, 2, 3, 8):
+        shards = [batch_shard(seeds, r, world) for r in range(world)]
+        assert sorted(s for shard in shards for s in shard) == seeds
+        assert max(map(len, shards)) - min(map(len, shards)) <= 1
+
+
+@pytest.mark.slow
+def test_batch_mode_takes_its_share_and_resumes(tmp_path, student_checkpoint, monkeypatch):
+    """As process 1 of 2 (what torchrun sets), --seeds 2,3 generates seed 3 only; again, nothing."""
+    monkeypatch.setenv("PANOHAIR_PROGRESS", "0")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    out = tmp_path / "batch"
+    args = ["generate", "--seeds", "2,3", "--resolution", "48", "--strands", "50", "--points", "8",
+            "--preview-resolution", "64", "--checkpoint", str(student_checkpoint), "--out", str(out)]
+    assert main(args) == 0
+    assert (out / "seed_0003" / "strands.usdc").exists() and not (out / "seed_0002").exists()
+    first = json.loads((out / "batch_rank1.json").read_text())
+    assert first["generated"] == [3] and first["seeds"] == [3]
+    assert main(args) == 0
+    again = json.loads((out / "batch_rank1.json").read_text())
+    assert again["generated"] == [] and again["skipped_existing"] == [3]

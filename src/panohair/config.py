@@ -208,6 +208,10 @@ class GenerateConfig(StrandOptions):
 
     seed: int = 0
     """Latent seed (z ~ N(0, I) drawn from this seed)."""
+    seeds: str | None = None
+    """Batch mode: a seed range (e.g. 0-999 or 3,5,8) instead of --seed, one DIR/seed_NNNN folder
+    each; under torchrun every process takes its share (seeds[RANK::WORLD_SIZE]). Seeds whose
+    report.json exists are skipped, so a batch resumes where it stopped."""
     out: Path = Path("out/generate")
     """Output folder."""
     preview_resolution: int = 256

@@ -32,7 +32,7 @@ from panohair.strands.pipeline import (
     write_strand_files,
 )
 
-__all__ = ["generate_latent", "run", "write_previews"]
+__all__ = ["batch_shard", "generate_latent", "run", "write_previews"]
 
 HAIR_COLOUR = np.array([0.55, 0.33, 0.18], np.float32)
 
@@ -115,21 +115,62 @@ def generate_latent(setup, z: torch.Tensor, out: Path, strands: int, points: int
             "previews": previews, **counts}
 
 
-def run(cfg: GenerateConfig) -> None:
-    """``panohair generate``."""
-    from panohair.teachers.registry import seed_latent
-
+def _check(cfg: GenerateConfig) -> None:
     check_strand_options(cfg)
     require(64 <= cfg.preview_resolution <= 1024, f"--preview-resolution {cfg.preview_resolution} is out of range [64, 1024]")
+
+
+def _generate_one(setup, cfg: GenerateConfig, seed: int, out: Path, bar, task) -> dict:
+    from panohair.teachers.registry import seed_latent
+
+    ensure_dir(out)
+    t_all = time.perf_counter()
+    body = generate_latent(setup, seed_latent(setup.teacher, seed), out, cfg.strands, cfg.points, seed,
+                           cfg.preview_resolution, bar=(bar, task))
+    report = {"seed": seed, "settings": {k: str(v) for k, v in asdict(cfg).items()}, **body,
+              "total_seconds": round(time.perf_counter() - t_all + setup.seconds, 3)}
+    write_text(out / "report.json", json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def batch_shard(seeds: list[int], rank: int, world: int) -> list[int]:
+    """The seeds process ``rank`` of ``world`` generates: every world-th from its rank on."""
+    return seeds[rank::world]
+
+
+def run(cfg: GenerateConfig) -> None:
+    """``panohair generate`` (one seed, or a batch with --seeds, sharded under torchrun)."""
+    import os
+
+    from panohair.eval.evaluate import parse_seeds
+
+    _check(cfg)
+    seeds = parse_seeds(cfg.seeds) if cfg.seeds is not None else None
     ensure_dir(cfg.out)
     setup = setup_extraction(cfg)
-    t_all = time.perf_counter()
+    if seeds is None:
+        with progress_bar() as bar:
+            task = bar.add_task("generate", total=4, status="head and hair volume")
+            report = _generate_one(setup, cfg, cfg.seed, Path(cfg.out), bar, task)
+        print(json.dumps({"out": str(cfg.out), "total_seconds": report["total_seconds"],
+                          "strands": report["strands"]["count"]}))
+        return
+    rank, world = int(os.environ.get("RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+    mine = batch_shard(seeds, rank, world)
+    done, skipped, t0 = [], [], time.perf_counter()
     with progress_bar() as bar:
-        task = bar.add_task("generate", total=4, status="head and hair volume")
-        body = generate_latent(setup, seed_latent(setup.teacher, cfg.seed), cfg.out, cfg.strands, cfg.points,
-                               cfg.seed, cfg.preview_resolution, bar=(bar, task))
-    total = time.perf_counter() - t_all
-    report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()}, **body,
-              "total_seconds": round(total + setup.seconds, 3)}
-    write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")
-    print(json.dumps({"out": str(cfg.out), "total_seconds": report["total_seconds"], "strands": report["strands"]["count"]}))
+        task = bar.add_task(f"generate (process {rank + 1}/{world})", total=4 * len(mine), status="")
+        for seed in mine:
+            folder = Path(cfg.out) / f"seed_{seed:04d}"
+            if (folder / "report.json").exists():
+                skipped.append(seed)
+                bar.update(task, advance=4)
+                continue
+            bar.update(task, status=f"seed {seed}")
+            _generate_one(setup, cfg, seed, folder, bar, task)
+            done.append(seed)
+    summary = {"rank": rank, "world": world, "seeds": mine, "generated": done, "skipped_existing": skipped,
+               "seconds": round(time.perf_counter() - t0 + setup.seconds, 3)}
+    write_text(Path(cfg.out) / f"batch_rank{rank}.json", json.dumps(summary, indent=2) + "\n")
+    print(json.dumps({"out": str(cfg.out), "rank": rank, "generated": len(done), "skipped": len(skipped),
+                      "seconds": summary["seconds"]}))
