@@ -46,6 +46,8 @@ class InversionSettings:
     tune_lr: float = 0.002
     ssim_weight: float = 0.5
     """λ_s of the structural term."""
+    orientation_weight: float = 0.5
+    """λ_o of the orientation term (:func:`image_loss`)."""
     prior_weight: float = 1e-3
     """Weight of ‖u‖²/P on the latent's projection u (keeps the quantiles away from 0 and 1,
     where Φ is flat and the gradient vanishes)."""
@@ -93,11 +95,42 @@ def ssim(a: Tensor, b: Tensor, size: int = 11) -> Tensor:
     return s.mean()
 
 
-def image_loss(render: Tensor, target: Tensor, ssim_weight: float) -> tuple[Tensor, Tensor, Tensor]:
-    """(total, l2, 1 − ssim) of a render against the target, both (1, 3, S, S)."""
+ORIENTATION_BINS = 12
+
+
+def orientation_field(image: Tensor) -> tuple[Tensor, Tensor]:
+    """A differentiable 2D orientation field of images (N, 3, S, S): the doubled-angle vector
+    Σ_k E_k (cos 2θ_k, sin 2θ_k) / Σ_k E_k (N, 2, S, S) of the Gabor energies E_k = |F_k| over
+    12 orientations (the filters of supervision/gabor.py, on its DoG-filtered grey image), and
+    its length (N, S, S), the coherence: 1 where one orientation dominates, 0 where none does.
+    (The supervision's own map takes an arg-max, which has no gradient.)"""
+    from panohair.supervision.gabor import KERNEL_SIZE, difference_of_gaussians, gabor_kernels, to_grey
+
+    grey = to_grey(image)
+    dog = difference_of_gaussians(grey - grey.mean(dim=(2, 3), keepdim=True))
+    kernels = gabor_kernels(ORIENTATION_BINS, dtype=dog.dtype, device=dog.device)
+    energy = F.conv2d(F.pad(dog, (KERNEL_SIZE // 2,) * 4, mode="replicate"), kernels).abs()
+    theta = torch.arange(ORIENTATION_BINS, device=dog.device, dtype=dog.dtype) * (math.pi / ORIENTATION_BINS)
+    basis = torch.stack([torch.cos(2 * theta), torch.sin(2 * theta)])  # (2, K)
+    v = torch.einsum("ck,nkhw->nchw", basis, energy) / (energy.sum(1, keepdim=True) + 1e-6)
+    return v, v.norm(dim=1)
+
+
+def image_loss(render: Tensor, target: Tensor, ssim_weight: float,
+               orientation_weight: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
+    """(total, l2, 1 − ssim) of a render against the target, both (1, 3, S, S); the total adds
+    ``orientation_weight`` × the coherence-weighted mean squared difference of the two images'
+    :func:`orientation_field` (the strands' direction, which L2 and SSIM see only through the
+    phase of their texture)."""
     l2 = F.mse_loss(render, target)
     structural = 1 - ssim(render, target)
-    return l2 + ssim_weight * structural, l2, structural
+    total = l2 + ssim_weight * structural
+    if orientation_weight > 0:
+        v_r, _ = orientation_field(render)
+        v_t, coherence = orientation_field(target)
+        w = coherence.detach()
+        total = total + orientation_weight * (w * ((v_r - v_t) ** 2).sum(1)).sum() / w.sum().clamp_min(1e-6)
+    return total, l2, structural
 
 
 def _check_teacher(teacher) -> None:
@@ -140,7 +173,7 @@ def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings |
     with torch.no_grad():
         candidates = torch.randn(s.starts, 512, generator=g).to(device)
         renders = torch.cat([_render(teacher, c[None], camera, s.search_resolution) for c in candidates])
-        scores = torch.stack([image_loss(r[None], small, s.ssim_weight)[0] for r in renders])
+        scores = torch.stack([image_loss(r[None], small, s.ssim_weight, s.orientation_weight)[0] for r in renders])
     best = int(scores.argmin())
     # The synthetic z acts only through its projection u = z·Mᵀ (P = 25 numbers): Adam runs on u
     # (per-coordinate steps in z would be steps along arbitrary mixtures of the parameters) and
@@ -150,7 +183,8 @@ def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings |
 
     opt = torch.optim.Adam([u], lr=s.latent_lr)
     for step in range(s.latent_steps):
-        total, l2, st = image_loss(_render(teacher, u @ basis, camera, s.resolution), target, s.ssim_weight)
+        total, l2, st = image_loss(_render(teacher, u @ basis, camera, s.resolution), target, s.ssim_weight,
+                                   s.orientation_weight)
         loss = total + s.prior_weight * (u * u).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -165,7 +199,8 @@ def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings |
     teacher.param_offset = offset
     opt = torch.optim.Adam([offset], lr=s.tune_lr)
     for step in range(s.tune_steps):
-        total, l2, st = image_loss(_render(teacher, z, camera, s.resolution), target, s.ssim_weight)
+        total, l2, st = image_loss(_render(teacher, z, camera, s.resolution), target, s.ssim_weight,
+                                   s.orientation_weight)
         loss = total + s.locality_weight * (offset * offset).sum()
         opt.zero_grad(set_to_none=True)
         loss.backward()
