@@ -104,7 +104,12 @@ def orientation_field(image: Tensor) -> tuple[Tensor, Tensor]:
     12 orientations (the filters of supervision/gabor.py, on its DoG-filtered grey image), and
     its length (N, S, S), the coherence: 1 where one orientation dominates, 0 where none does.
     (The supervision's own map takes an arg-max, which has no gradient.)"""
-    from panohair.supervision.gabor import KERNEL_SIZE, difference_of_gaussians, gabor_kernels, to_grey
+    from panohair.supervision.gabor import (
+        KERNEL_SIZE,
+        difference_of_gaussians,
+        gabor_kernels,
+        to_grey,
+    )
 
     grey = to_grey(image)
     dog = difference_of_gaussians(grey - grey.mean(dim=(2, 3), keepdim=True))
