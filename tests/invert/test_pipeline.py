@@ -105,3 +105,35 @@ def test_invert_needs_an_image_and_a_good_camera(tmp_path, capsys):
                  "--out", str(tmp_path / "o")]) == 2
     assert "expected 25 numbers" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_panohead_inversion_optimises_w_plus_then_the_weights_and_pins_the_pivot():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "teachers" / "panohead"))
+    from _panohead_helpers import small_generator
+
+    from panohair.teachers.panohead.teacher import PanoHeadTeacher
+
+    teacher = PanoHeadTeacher(small_generator(seed=1))
+    cam = frontal_camera(1)
+    with torch.no_grad():
+        photo = ((teacher.images(torch.randn(1, 512, generator=torch.Generator().manual_seed(7)), cam)["image"] + 1) / 2).clamp(0, 1)
+    before = {k: v.clone() for k, v in teacher.generator.state_dict().items()}
+    res = invert(teacher, photo, cam, InversionSettings(starts=2, search_resolution=32, resolution=32,
+                                                         latent_steps=3, tune_steps=2))
+    assert len(res.history["latent/total"]) == 3 and len(res.history["tune/total"]) == 2
+    ws = res.latent["ws"]
+    with torch.no_grad():  # stage 1 moved W+ away from the start's mapping
+        mapped = teacher.generator.mapping(res.start_z, cam, teacher.config.truncation_psi,
+                                           teacher.config.truncation_cutoff)
+    assert ws.shape == mapped.shape and not torch.equal(ws, mapped)
+    changed = [k for k, v in teacher.generator.state_dict().items() if not torch.equal(v, before[k])]
+    assert changed and all(not p.requires_grad for p in teacher.generator.parameters())
+    # The pivot z now names the optimised W+ on the tuned generator.
+    torch.testing.assert_close(teacher.ws(res.z), ws)
+    with torch.no_grad():
+        expected = teacher.generator.trigrid(ws, teacher.config.noise_mode, teacher._rng())
+    torch.testing.assert_close(teacher.trigrid(res.z), expected)
+    assert set(res.tuned) == set(before)

@@ -32,7 +32,7 @@ from panohair.io.plots import line_plot
 from panohair.progress import progress_bar
 from panohair.strands.pipeline import check_strand_options
 
-__all__ = ["NOVEL_YAWS", "novel_view_cameras", "run", "write_loss_curves"]
+__all__ = ["NOVEL_YAWS", "novel_view_cameras", "run", "write_loss_curves", "write_novel_views"]
 
 NOVEL_YAWS = (0.0, 90.0, 180.0, 270.0)
 """Yaw (degrees) of the novel views written, measured like :func:`camera_yaw_degrees`."""
@@ -54,6 +54,29 @@ def write_loss_curves(path: Path, history: dict[str, list[float]]) -> Path:
     return line_plot(path, series, title="inversion losses (stage 1: latent, stage 2: generator)")
 
 
+def write_novel_views(teacher, z: torch.Tensor, out: Path, resolution: int) -> list[str]:
+    """novel_views.png, and where the teacher gives hair masks (the synthetic one; PanoHead with
+    a segmenter) hair_mask.png and orientation.png, at :data:`NOVEL_YAWS`. Returns notes."""
+    from panohair.errors import InputError
+    from panohair.generate import teacher_image
+    from panohair.supervision.gabor import CONFIDENCE_THRESHOLD, orientation_map
+
+    cams = novel_view_cameras()
+    images = teacher_image(teacher, z, cams, resolution)
+    save_png(out / "novel_views.png", contact_sheet(list(images), len(cams)))
+    try:
+        with torch.no_grad():
+            r = teacher.render(z.expand(len(cams), -1), cams, resolution, gabor=False)
+    except InputError as exc:  # PanoHead without a segmenter: the student's previews still have both
+        return [f"hair_mask.png and orientation.png not written ({exc}); see previews/"]
+    gabor = orientation_map(r.image)
+    weight = r.hair_mask[:, 0] * (gabor.confidence > CONFIDENCE_THRESHOLD)
+    save_png(out / "hair_mask.png", contact_sheet([m.expand(3, -1, -1) for m in r.hair_mask], len(cams)))
+    save_png(out / "orientation.png", contact_sheet(
+        [with_legend(angle_to_rgb(gabor.theta[i], weight[i])) for i in range(len(cams))], len(cams)))
+    return []
+
+
 def _check(cfg: InvertConfig) -> None:
     require(cfg.image is not None, "--image PHOTO is required")
     require(cfg.latent_steps >= 0 and cfg.tune_steps >= 0, "--latent-steps and --tune-steps must be >= 0")
@@ -66,7 +89,6 @@ def _check(cfg: InvertConfig) -> None:
 def run(cfg: InvertConfig) -> None:
     """``panohair invert``."""
     from panohair.extract.pipeline import setup_extraction
-    from panohair.supervision.gabor import CONFIDENCE_THRESHOLD, orientation_map
 
     _check(cfg)
     # Every input is read and checked before any work (and before the output folder exists).
@@ -95,24 +117,14 @@ def run(cfg: InvertConfig) -> None:
              result.reconstruction[0]], 2))
         meta = {"kind": "panohair-latent", "teacher": teacher.name, "camera": camera[0].tolist(),
                 "camera_source": camera_text, "image": str(cfg.image), "photo": photo_info}
-        save_checkpoint(out / "latent", {"z": result.z.cpu()}, meta)
+        save_checkpoint(out / "latent", result.latent, meta)
         save_checkpoint(out / "generator_tuned", result.tuned,
                         {"kind": "panohair-tuned-generator", "teacher": teacher.name,
                          "stage2_steps": settings.tune_steps, "note": "load with the latent of latent.safetensors"})
         write_loss_curves(out / "loss_curves.png", result.history)
 
         bar.update(task, status="novel views")
-        cams = novel_view_cameras()
-        with torch.no_grad():
-            r = teacher.render(result.z.expand(len(cams), -1), cams, cfg.preview_resolution, gabor=False)
-            gabor = orientation_map(r.image)
-        hair = r.hair_mask[:, 0]
-        weight = hair * (gabor.confidence > CONFIDENCE_THRESHOLD)
-        save_png(out / "novel_views.png", contact_sheet([im for im in r.image], len(cams)))
-        save_png(out / "hair_mask.png", contact_sheet([m.expand(3, -1, -1) for m in r.hair_mask], len(cams)))
-        save_png(out / "orientation.png", contact_sheet(
-            [with_legend(angle_to_rgb(gabor.theta[i], weight[i])).permute(2, 0, 1) for i in range(len(cams))], len(cams)))
-
+        notes = write_novel_views(teacher, result.z, out, cfg.preview_resolution)
     # The pipeline runs on the tuned teacher, which invert() left in place.
     with progress_bar() as bar:
         task = bar.add_task("hairstyle", total=4, status="head and hair volume")
@@ -120,7 +132,9 @@ def run(cfg: InvertConfig) -> None:
                                bar=(bar, task))
     total = time.perf_counter() - t_all
     final = {k: v[-1] for k, v in result.history.items() if v}
-    report = {"image": str(cfg.image), "photo": photo_info, "camera": camera_text,
+    for note in notes:
+        print(note)
+    report = {"image": str(cfg.image), "notes": notes, "photo": photo_info, "camera": camera_text,
               "camera_yaw_degrees": round(camera_yaw_degrees(camera), 3),
               "settings": {k: str(v) for k, v in asdict(cfg).items()},
               "inversion": {"seconds": round(t_invert, 3), "search_loss": result.search_loss,

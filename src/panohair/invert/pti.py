@@ -8,10 +8,17 @@ not (a ray that misses has no gradient), so the search starts from the best of s
 latents rendered at a low resolution.
 
 Stage 2 fine-tunes the generator around the pivot: the latent is frozen and the generator's
-weights move, with a locality term that keeps them near the original (PTI's regulariser, here an
-L2 on the change, since the synthetic generator has few weights). For the synthetic teacher the
-weights are :attr:`SyntheticTeacher.param_offset`, a per-parameter offset of the quantiles
-(teachers/synthetic/teacher.py).
+weights move, with a locality term that keeps them near the original (PTI's regulariser is a
+distance between renders of random latents before and after; ours is an L2 on the change of the
+weights, cheaper on a CPU).
+
+Per teacher (an adapter each): the synthetic teacher's latent is z, optimised through its
+25-number projection u, and its "weights" are :attr:`SyntheticTeacher.param_offset`, an offset
+of every style parameter's quantile (teachers/synthetic/teacher.py); its renders use a soft
+silhouette (:meth:`SyntheticTeacher.render_soft`). PanoHead's latent is W+ (one w per synthesis
+layer, from the best start's mapping) and its weights are all of the generator's; afterwards the
+start's z is pinned to the W+ pivot (:meth:`PanoHeadTeacher.pin`) so that the z-keyed pipeline
+(tri-grid, extraction, previews) runs on it.
 
 Tensors: images (1, 3, S, S) in [0, 1]; cameras (1, 25); latents (1, 512).
 """
@@ -53,6 +60,10 @@ class InversionSettings:
     where Φ is flat and the gradient vanishes)."""
     locality_weight: float = 1.0
     """Weight of the locality term ‖Δθ‖² of stage 2."""
+    panohead_latent_lr: float = 0.01
+    """Stage 1 learning rate on PanoHead's W+ (PTI's)."""
+    panohead_tune_lr: float = 3e-4
+    """Stage 2 learning rate on PanoHead's weights (PTI's)."""
     seed: int = 0
 
 
@@ -62,6 +73,8 @@ class InversionResult:
     """(1, 512) the pivot."""
     tuned: dict[str, Tensor]
     """The fine-tuned generator weights (what is written as safetensors)."""
+    latent: dict[str, Tensor] = field(default_factory=dict)
+    """The pivot as written to latent.safetensors: z (synthetic), or ws (W+) and z (PanoHead)."""
     history: dict[str, list[float]] = field(default_factory=dict)
     """Per-step losses: latent/total, latent/l2, latent/ssim, tune/total, tune/l2, tune/ssim."""
     search_loss: float = math.nan
@@ -138,85 +151,158 @@ def image_loss(render: Tensor, target: Tensor, ssim_weight: float,
     return total, l2, structural
 
 
-def _check_teacher(teacher) -> None:
-    if not hasattr(teacher, "param_offset"):
-        raise InputError(
-            f"inversion of the {getattr(teacher, 'name', type(teacher).__name__)} teacher is not supported yet: "
-            "only the synthetic teacher can be inverted in this version")
+class _SyntheticAdapter:
+    """Stage variables of the synthetic teacher: the latent's projection u (1, P) and the
+    generator's quantile offsets (P,)."""
+
+    def __init__(self, teacher, s: InversionSettings):
+        from panohair.teachers.synthetic.params import projection_matrix
+
+        self.teacher, self.s = teacher, s
+        teacher.param_offset = None
+        # The synthetic z acts only through its projection u = z·Mᵀ (P = 25 numbers): Adam runs on
+        # u (per-coordinate steps in z would be steps along arbitrary mixtures of the parameters)
+        # and z = u·M is the pivot, the latent of least norm with that projection.
+        self.basis = projection_matrix(teacher.device, torch.float32)
+        self.latent_lr, self.tune_lr = s.latent_lr, s.tune_lr
+
+    def render(self, var: Tensor, camera: Tensor, resolution: int) -> Tensor:
+        z = var @ self.basis
+        return self.teacher.render_soft(z, camera.expand(z.shape[0], -1), resolution)
+
+    def start(self, z: Tensor) -> Tensor:
+        return (z @ self.basis.t()).detach().clone().requires_grad_(True)
+
+    def prior(self, var: Tensor) -> Tensor:
+        return self.s.prior_weight * (var * var).mean()
+
+    def begin_tuning(self) -> list[Tensor]:
+        self.offset = torch.zeros(NUM_PARAMS, device=self.teacher.device, requires_grad=True)
+        self.teacher.param_offset = self.offset
+        return [self.offset]
+
+    def locality(self) -> Tensor:
+        return self.s.locality_weight * (self.offset * self.offset).sum()
+
+    def finish(self, var: Tensor, z_start: Tensor) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
+        """(pivot z for the pipeline, latent tensors to save, tuned weights to save)."""
+        self.teacher.param_offset = self.offset.detach()
+        z = (var @ self.basis).detach()
+        return z, {"z": z.cpu()}, {"param_offset": self.teacher.param_offset.cpu()}
 
 
-def _render(teacher, z: Tensor, camera: Tensor, resolution: int) -> Tensor:
-    return teacher.render_soft(z, camera.expand(z.shape[0], -1), resolution)
+class _PanoHeadAdapter:
+    """Stage variables of PanoHead: W+ (1, num_ws, w_dim), then every generator weight, with
+    PTI's locality as an L2 on the change of the weights (per weight, averaged)."""
+
+    def __init__(self, teacher, s: InversionSettings):
+        self.teacher, self.s = teacher, s
+        self.g = teacher.generator
+        self.latent_lr, self.tune_lr = s.panohead_latent_lr, s.panohead_tune_lr
+        self.z_start: Tensor | None = None
+
+    def _camera(self, camera: Tensor) -> Tensor:
+        cfg = self.teacher.config
+        if cfg.camera_offset and self.z_start is not None:
+            delta = self.g.delta_c(self.z_start, camera, cfg.truncation_psi, cfg.truncation_cutoff)
+            camera = self.g.offset_cameras(camera, delta)
+        return camera
+
+    def render(self, var: Tensor, camera: Tensor, resolution: int) -> Tensor:
+        cfg = self.teacher.config
+        images = []
+        for ws in var.split(1):
+            out = self.g.synthesis(ws, self._camera(camera), cfg.neural_rendering_resolution, cfg.noise_mode,
+                                   generator=self.teacher._rng(), chunk=cfg.chunk, force_fp32=cfg.force_fp32)
+            images.append(((out["image"].float() + 1) / 2).clamp(0, 1))
+        return F.interpolate(torch.cat(images), size=(resolution, resolution), mode="area")
+
+    def start(self, z: Tensor) -> Tensor:
+        self.z_start = z.detach()
+        return self.teacher.ws(z).detach().clone().requires_grad_(True)
+
+    def prior(self, var: Tensor) -> Tensor:
+        return var.sum() * 0.0  # W+ is free, as in PTI
+
+    def begin_tuning(self) -> list[Tensor]:
+        self.params = [p for p in self.g.parameters() if p.dtype.is_floating_point]
+        self.original = [p.detach().clone() for p in self.params]
+        for p in self.params:
+            p.requires_grad_(True)
+        self.teacher.clear_cache()
+        return self.params
+
+    def locality(self) -> Tensor:
+        total = sum(((p - p0) ** 2).mean() for p, p0 in zip(self.params, self.original))
+        return self.s.locality_weight * total / len(self.params)
+
+    def finish(self, var: Tensor, z_start: Tensor) -> tuple[Tensor, dict[str, Tensor], dict[str, Tensor]]:
+        for p in self.params:
+            p.requires_grad_(False)
+        ws = var.detach()
+        # The pipeline asks the teacher for latents z: the start's z names the pivot from now on.
+        self.teacher.clear_cache()
+        self.teacher.pin(z_start, ws)
+        state = {k: v.detach().cpu().contiguous() for k, v in self.g.state_dict().items()}
+        return z_start, {"ws": ws.cpu(), "z": z_start.cpu()}, state
 
 
-def _basis(device) -> Tensor:
-    """(P, 512) the synthetic map's projection M (orthonormal rows): z = u·M has projection u."""
-    from panohair.teachers.synthetic.params import projection_matrix
-
-    return projection_matrix(device, torch.float32)
+def _adapter(teacher, s: InversionSettings):
+    if hasattr(teacher, "param_offset"):
+        return _SyntheticAdapter(teacher, s)
+    if getattr(teacher, "name", "") == "panohead":
+        return _PanoHeadAdapter(teacher, s)
+    raise InputError(f"inversion of the {getattr(teacher, 'name', type(teacher).__name__)} teacher is not supported")
 
 
 def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings | None = None,
            progress=None) -> InversionResult:
     """Invert ``photo`` (1, 3, S, S) seen from ``camera`` (1, 25) into ``teacher``.
 
-    On return the teacher holds the fine-tuned weights (so what follows — tri-grid, extraction,
-    novel views — uses them). ``progress(stage, step, total, losses)`` is called every step.
+    On return the teacher holds the fine-tuned weights and answers for the returned pivot z (so
+    what follows — tri-grid, extraction, novel views — uses them). ``progress(stage, step, total,
+    loss)`` is called every step.
     """
-    _check_teacher(teacher)
     s = InversionSettings() if settings is None else settings
+    adapter = _adapter(teacher, s)
     device = teacher.device
     camera = camera.to(device)
     target = F.interpolate(photo.to(device), size=(s.resolution,) * 2, mode="area")
     small = F.interpolate(target, size=(s.search_resolution,) * 2, mode="area")
-    teacher.param_offset = None
     g = torch.Generator().manual_seed(s.seed)
     history: dict[str, list[float]] = {k: [] for k in
                                        ("latent/total", "latent/l2", "latent/ssim", "tune/total", "tune/l2", "tune/ssim")}
 
-    # Start: the best of several random latents at a low resolution (one batched render).
+    def loss_of(render: Tensor, goal: Tensor):
+        return image_loss(render, goal, s.ssim_weight, s.orientation_weight)
+
+    # Start: the best of several random latents at a low resolution.
     with torch.no_grad():
-        candidates = torch.randn(s.starts, 512, generator=g).to(device)
-        renders = torch.cat([_render(teacher, c[None], camera, s.search_resolution) for c in candidates])
-        scores = torch.stack([image_loss(r[None], small, s.ssim_weight, s.orientation_weight)[0] for r in renders])
+        candidates = torch.randn(s.starts, teacher.z_dim, generator=g).to(device)
+        scores = torch.stack([loss_of(adapter.render(adapter.start(c[None]).detach(), camera, s.search_resolution),
+                                      small)[0] for c in candidates])
     best = int(scores.argmin())
-    # The synthetic z acts only through its projection u = z·Mᵀ (P = 25 numbers): Adam runs on u
-    # (per-coordinate steps in z would be steps along arbitrary mixtures of the parameters) and
-    # z = u·M is the pivot, the latent of minimum norm with that projection.
-    basis = _basis(device)
-    u = (candidates[best:best + 1] @ basis.t()).clone().requires_grad_(True)
+    z_start = candidates[best:best + 1]
+    var = adapter.start(z_start)
 
-    opt = torch.optim.Adam([u], lr=s.latent_lr)
-    for step in range(s.latent_steps):
-        total, l2, st = image_loss(_render(teacher, u @ basis, camera, s.resolution), target, s.ssim_weight,
-                                   s.orientation_weight)
-        loss = total + s.prior_weight * (u * u).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        for k, v in (("latent/total", total), ("latent/l2", l2), ("latent/ssim", st)):
-            history[k].append(float(v.detach()))
-        if progress is not None:
-            progress("latent", step + 1, s.latent_steps, float(total.detach()))
-    z = (u @ basis).detach()
+    def run_stage(name: str, steps: int, params: list[Tensor], lr: float, extra) -> None:
+        opt = torch.optim.Adam(params, lr=lr)
+        for step in range(steps):
+            total, l2, st = loss_of(adapter.render(var, camera, s.resolution), target)
+            loss = total + extra()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            for k, v in (("total", total), ("l2", l2), ("ssim", st)):
+                history[f"{name}/{k}"].append(float(v.detach()))
+            if progress is not None:
+                progress(name, step + 1, steps, float(total.detach()))
 
-    offset = torch.zeros(NUM_PARAMS, device=device, requires_grad=True)
-    teacher.param_offset = offset
-    opt = torch.optim.Adam([offset], lr=s.tune_lr)
-    for step in range(s.tune_steps):
-        total, l2, st = image_loss(_render(teacher, z, camera, s.resolution), target, s.ssim_weight,
-                                   s.orientation_weight)
-        loss = total + s.locality_weight * (offset * offset).sum()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        for k, v in (("tune/total", total), ("tune/l2", l2), ("tune/ssim", st)):
-            history[k].append(float(v.detach()))
-        if progress is not None:
-            progress("tune", step + 1, s.tune_steps, float(total.detach()))
-    teacher.param_offset = offset.detach()
+    run_stage("latent", s.latent_steps, [var], adapter.latent_lr, lambda: adapter.prior(var))
+    var = var.detach()
+    run_stage("tune", s.tune_steps, adapter.begin_tuning(), adapter.tune_lr, adapter.locality)
+    z, latent, tuned = adapter.finish(var, z_start)
     with torch.no_grad():
-        recon = _render(teacher, z, camera, s.resolution)
-    return InversionResult(z=z, tuned={"param_offset": teacher.param_offset.cpu()}, history=history,
-                           search_loss=float(scores[best]), reconstruction=recon.cpu(),
-                           start_z=candidates[best:best + 1].cpu())
+        recon = adapter.render(var, camera, s.resolution)
+    return InversionResult(z=z, tuned=tuned, latent=latent, history=history, search_loss=float(scores[best]),
+                           reconstruction=recon.cpu(), start_z=z_start.cpu())

@@ -102,6 +102,7 @@ class PanoHeadTeacher:
         self.config = config
         self.segmenter = segmenter
         self._cache: OrderedDict[bytes, tuple[Tensor, Tensor, Tensor | None]] = OrderedDict()
+        self._pinned: dict[bytes, Tensor] = {}
 
     @property
     def z_dim(self) -> int:
@@ -117,10 +118,25 @@ class PanoHeadTeacher:
         return z.detach().to(self.device, torch.float32)
 
     # ------------------------------------------------------------------ per-latent state
+    def pin(self, z: Tensor, ws: Tensor) -> None:
+        """From now on latent z (1, z_dim) stands for ``ws`` (1, num_ws, w_dim) instead of its
+        mapping: how an inverted W+ pivot (invert/pti.py) goes through the z-keyed pipeline."""
+        self._pinned[self._check_z(z)[0].cpu().numpy().tobytes()] = ws.detach().to(self.device, torch.float32)
+        self.clear_cache()
+
+    def clear_cache(self) -> None:
+        """Forget every cached tri-grid and background (after the generator's weights change)."""
+        self._cache.clear()
+
     @torch.no_grad()
     def ws(self, z: Tensor) -> Tensor:
-        """ws (N, num_ws, w_dim) of latents z (N, z_dim), conditioned on the frontal camera."""
+        """ws (N, num_ws, w_dim) of latents z (N, z_dim), conditioned on the frontal camera (a
+        pinned latent gives its pinned ws)."""
         z = self._check_z(z)
+        if self._pinned:
+            rows = [self._pinned.get(zi.cpu().numpy().tobytes()) for zi in z]
+            if any(r is not None for r in rows):
+                return torch.cat([r if r is not None else self.ws(zi[None]) for r, zi in zip(rows, z)])
         c = frontal_camera(z.shape[0], device=self.device)
         cfg = self.config
         return self.generator.mapping(z, c, cfg.truncation_psi, cfg.truncation_cutoff)
