@@ -71,3 +71,26 @@ def test_batch_mode_takes_its_share_and_resumes(tmp_path, student_checkpoint, mo
     assert main(args) == 0
     again = json.loads((out / "batch_rank1.json").read_text())
     assert again["generated"] == [] and again["skipped_existing"] == [3]
+
+
+@pytest.mark.slow
+def test_generate_runs_on_a_converted_panohead_checkpoint(tmp_path, student_checkpoint, monkeypatch):
+    """--teacher panohead with a converted (random-weight, reduced-channel) checkpoint, end to end."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "teachers" / "panohead"))
+    from _panohead_helpers import official_checkpoint, small_generator, small_init_kwargs, write_official_pickle
+
+    from panohair.teachers.panohead.convert import convert_checkpoint
+
+    monkeypatch.setenv("PANOHAIR_PROGRESS", "0")
+    pkl = write_official_pickle(tmp_path / "ph.pkl", official_checkpoint(
+        small_generator(7), small_init_kwargs(), tmp_path / "M", with_training_state=False))
+    converted = convert_checkpoint(pkl, tmp_path / "ph")
+    out = tmp_path / "gen"
+    assert main(["generate", "--teacher", "panohead", "--teacher-checkpoint", str(converted), "--seed", "1",
+                 "--resolution", "48", "--strands", "50", "--points", "8", "--preview-resolution", "64",
+                 "--checkpoint", str(student_checkpoint), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["strands"]["count"] == 50 and (out / "previews" / "teacher.png").exists()
