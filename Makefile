@@ -7,7 +7,7 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast test-blender bench clean-venv
+.PHONY: demo test test-fast test-blender test-viewer bench clean-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -41,6 +41,16 @@ $(BLENDER_STAMP):
 
 test-blender: $(STAMP) $(BLENDER_STAMP)
 	$(PY) -m pytest -q -m blender tests/blender
+
+# Debian's chromium, headless with software WebGL, as the real client of `panohair view`: the tests
+# marked `viewer` open the viewer in it and check what its canvas draws. apt-get needs root (CI runs
+# as root); elsewhere it goes through sudo.
+SUDO := $(shell [ "$$(id -u)" -eq 0 ] || echo sudo)
+
+test-viewer: $(STAMP)
+	command -v chromium >/dev/null || ($(SUDO) apt-get update -qq && \
+		$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium)
+	$(PY) -m pytest -q -m viewer tests/viewer
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow"

@@ -53,6 +53,11 @@ COMMANDS: dict[str, Command] = {
         "panohair.interpolate:run",
         "semantics, hair volume and strands along the line between two latents, with a contact sheet",
     ),
+    "view": Command(
+        config.ViewConfig,
+        "panohair.viewer.web:run",
+        "a 3D web viewer (viser) of a generate/invert/grow output folder: meshes, hair volume, strands",
+    ),
     "invert": Command(
         config.InvertConfig,
         "panohair.invert.pipeline:run",

@@ -281,3 +281,20 @@ class InterpolateConfig(StrandOptions):
     """Strands per step (1 to 100000)."""
     preview_resolution: int = 192
     """Size of each contact-sheet tile in pixels."""
+
+
+@dataclass
+class ViewConfig:
+    """Serve what ``generate``, ``invert`` or ``grow`` wrote in a folder as a 3D web viewer (viser):
+    head mesh coloured by hair label, hair surface coloured by orientation, semi-transparent hair
+    volume and strands, each with a checkbox. Open the printed URL; Ctrl-C stops the server."""
+
+    dir: tyro.conf.Positional[Annotated[Path, tyro.conf.arg(metavar="DIR")]]
+    """Output folder of generate, invert or grow (head.ply, hair_surface.ply, hair_volume.ply,
+    strands.ply / .hair / .usdc; missing files are skipped)."""
+    port: int = 8080
+    """HTTP port (the next free one is taken when it is busy)."""
+    host: str = "127.0.0.1"
+    """Interface to listen on (0.0.0.0 to reach the viewer from other machines)."""
+    max_strands: int = 5000
+    """Draw at most this many strands (a random subset), so that the browser stays fast."""
