@@ -236,6 +236,9 @@ class InvertConfig(StrandOptions):
     [...]}, or PanoHead's dataset.json (the entry named like the photo). Default: frontal."""
     invert_resolution: int = 128
     """Render size of the inversion (the photo is resized to it)."""
+    lpips: Path | None = None
+    """LPIPS (AlexNet) weights as safetensors (invert/lpips.py says how to convert the published
+    files): adds the perceptual term to both stages. Without it: L2 + SSIM + orientation."""
     latent_steps: int = 60
     """Stage 1 (latent) Adam steps."""
     tune_steps: int = 15

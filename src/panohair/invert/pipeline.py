@@ -94,6 +94,11 @@ def run(cfg: InvertConfig) -> None:
     # Every input is read and checked before any work (and before the output folder exists).
     photo, photo_info = load_photo(Path(cfg.image), cfg.invert_resolution)
     camera, camera_text = load_camera(cfg.camera, Path(cfg.image).name)
+    lpips = None
+    if cfg.lpips is not None:
+        from panohair.invert.lpips import load_lpips
+
+        lpips = load_lpips(cfg.lpips)
     setup = setup_extraction(cfg)
     teacher = setup.teacher
     out = ensure_dir(cfg.out)
@@ -108,7 +113,7 @@ def run(cfg: InvertConfig) -> None:
             bar.update(task, advance=1, status=f"{stage} {step}/{total} loss {loss:.4f}")
 
         t = time.perf_counter()
-        result = invert(teacher, photo, camera, settings, progress=progress)
+        result = invert(teacher, photo, camera, settings, progress=progress, lpips=lpips)
         t_invert = time.perf_counter() - t
 
         save_png(out / "input.png", photo[0])

@@ -55,6 +55,8 @@ class InversionSettings:
     """λ_s of the structural term."""
     orientation_weight: float = 0.5
     """λ_o of the orientation term (:func:`image_loss`)."""
+    lpips_weight: float = 1.0
+    """Weight of LPIPS (only when weights are given: ``invert(..., lpips=...)``)."""
     prior_weight: float = 1e-3
     """Weight of ‖u‖²/P on the latent's projection u (keeps the quantiles away from 0 and 1,
     where Φ is flat and the gradient vanishes)."""
@@ -134,15 +136,18 @@ def orientation_field(image: Tensor) -> tuple[Tensor, Tensor]:
     return v, v.norm(dim=1)
 
 
-def image_loss(render: Tensor, target: Tensor, ssim_weight: float,
-               orientation_weight: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
+def image_loss(render: Tensor, target: Tensor, ssim_weight: float, orientation_weight: float = 0.0,
+               lpips=None, lpips_weight: float = 0.0) -> tuple[Tensor, Tensor, Tensor]:
     """(total, l2, 1 − ssim) of a render against the target, both (1, 3, S, S); the total adds
     ``orientation_weight`` × the coherence-weighted mean squared difference of the two images'
     :func:`orientation_field` (the strands' direction, which L2 and SSIM see only through the
-    phase of their texture)."""
+    phase of their texture), and ``lpips_weight`` × LPIPS when a :class:`panohair.invert.lpips.LPIPS`
+    is given."""
     l2 = F.mse_loss(render, target)
     structural = 1 - ssim(render, target)
     total = l2 + ssim_weight * structural
+    if lpips is not None and lpips_weight > 0:
+        total = total + lpips_weight * lpips(render, target)
     if orientation_weight > 0:
         v_r, _ = orientation_field(render)
         v_t, coherence = orientation_field(target)
@@ -256,7 +261,7 @@ def _adapter(teacher, s: InversionSettings):
 
 
 def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings | None = None,
-           progress=None) -> InversionResult:
+           progress=None, lpips=None) -> InversionResult:
     """Invert ``photo`` (1, 3, S, S) seen from ``camera`` (1, 25) into ``teacher``.
 
     On return the teacher holds the fine-tuned weights and answers for the returned pivot z (so
@@ -266,6 +271,7 @@ def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings |
     s = InversionSettings() if settings is None else settings
     adapter = _adapter(teacher, s)
     device = teacher.device
+    lpips = None if lpips is None else lpips.to(device)
     camera = camera.to(device)
     target = F.interpolate(photo.to(device), size=(s.resolution,) * 2, mode="area")
     small = F.interpolate(target, size=(s.search_resolution,) * 2, mode="area")
@@ -274,7 +280,9 @@ def invert(teacher, photo: Tensor, camera: Tensor, settings: InversionSettings |
                                        ("latent/total", "latent/l2", "latent/ssim", "tune/total", "tune/l2", "tune/ssim")}
 
     def loss_of(render: Tensor, goal: Tensor):
-        return image_loss(render, goal, s.ssim_weight, s.orientation_weight)
+        # LPIPS needs 32 px at least: the low-resolution start search goes without it.
+        use = lpips if min(goal.shape[-2:]) >= 32 else None
+        return image_loss(render, goal, s.ssim_weight, s.orientation_weight, use, s.lpips_weight)
 
     # Start: the best of several random latents at a low resolution.
     with torch.no_grad():
