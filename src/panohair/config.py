@@ -84,8 +84,9 @@ class TrainConfig:
     eikonal: float = 0.1
     """Weight of the eikonal term (our addition; 0 for the paper's exact loss)."""
     warmup_steps: int = 2000
-    """Geometry warm-up: the first steps train the SDF with the occupancy term alone at 3D points,
-    nothing rendered (≈ 0.1 s a step on CPU); the full distillation follows."""
+    """Geometry warm-up: the first steps train the SDF with the occupancy and eikonal terms at 3D
+    points, nothing rendered (≈ 0.5 s a step on 2 CPU cores); the full distillation follows, from
+    a fresh optimiser state."""
     occupancy: float = 1.0
     """Weight of the occupancy term (our addition, × δ(t): moves the initial sphere onto the
     teacher's head, which the density L1 cannot do from afar; 0 for the paper's exact loss)."""

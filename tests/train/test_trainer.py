@@ -73,7 +73,7 @@ def test_warmup_steps_train_the_geometry_alone_and_resume_across_the_boundary(tm
     trainer = Trainer(small(tmp_path / "w", warmup_steps=50, lr=1e-3), teacher=SyntheticTeacher(SMALL_TEACHER))
     attributes = {k: v.clone() for k, v in trainer.model.mlp_attributes.state_dict().items()}
     rows = [trainer.train_step(batch_step=0) for _ in range(20)]
-    assert {k for k in rows[0] if k.startswith("raw/")} == {"raw/occupancy"}
+    assert {k for k in rows[0] if k.startswith("raw/")} == {"raw/occupancy", "raw/eikonal"}
     assert rows[-1]["raw/occupancy"] < 0.95 * rows[0]["raw/occupancy"], [r["raw/occupancy"] for r in rows]
     for k, v in trainer.model.mlp_attributes.state_dict().items():
         assert torch.equal(v, attributes[k]), k

@@ -142,18 +142,29 @@ def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins:
     return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays], dim=1), beta)
 
 
+WARMUP_EIKONAL_POINTS = 4096
+"""Box points per latent at which the warm-up's eikonal term holds |∇s| near 1."""
+
+
 def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
-    """A geometry warm-up step: the occupancy term alone at uniform box points, nothing rendered.
+    """A geometry warm-up step: the occupancy term at uniform box points, and the eikonal term at
+    some of them; nothing rendered.
 
     The paper's density term already supervises the SDF at 3D points; what it cannot do is reach a
-    surface many β away (train/losses.py LossWeights). A few thousand such steps (≈ 0.1 s each
+    surface many β away (train/losses.py LossWeights). A few thousand such steps (≈ 0.5 s each
     on 2 CPU cores, against ≈ 5 s for a rendered step) put the student's surface onto the
     teacher's before the image, label and orientation terms start, which all read the student's
-    surface points.
+    surface points. The eikonal term is needed here: the sign alone rewards an ever steeper SDF
+    (measured: |∇s| ≈ 12 at the surface after 3000 occupancy-only steps), and the distillation's
+    own eikonal term then flattened it so hard that 25 steps took the occupancy IoU from 0.95 to
+    0.69.
     """
     beta = float(model.sdf2dens.beta.detach())
     points = _box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
-    return {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta)}, {"beta": beta}
+    terms = {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta)}
+    _, grad = model.sdf_and_normal(trigrid, points[:, :WARMUP_EIKONAL_POINTS], create_graph=True)
+    terms["eikonal"] = eikonal_loss(grad.reshape(-1, 3))
+    return terms, {"beta": beta}
 
 
 def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, cameras: Tensor,
@@ -353,6 +364,13 @@ class Trainer:
 
     def train_step(self, batch_step: int | None = None) -> dict[str, float]:
         """One optimisation step; returns the logged scalars."""
+        if self.step == self.cfg.warmup_steps > 0 and batch_step is None:
+            # Adam's second moments from the warm-up describe the small occupancy gradients; the
+            # distillation's are orders of magnitude larger, and with the old moments its first
+            # steps were up to √(1/(1−β2)) ≈ 30× the learning rate: 25 such steps took the
+            # student's occupancy IoU from 0.95 to 0.62. A fresh optimiser state starts the
+            # distillation at the learning rate's step size.
+            self.optimizer.state.clear()
         loss, terms, info = self.backward(batch_step)
         finite = bool(torch.isfinite(loss)) and all(
             bool(torch.isfinite(p.grad).all()) for p in self.model.parameters() if p.grad is not None)
