@@ -92,8 +92,7 @@ def main() -> None:
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
 
     defaults = InvertConfig()
-    settings = InversionSettings(starts=defaults.starts, resolution=defaults.invert_resolution,
-                                 latent_steps=defaults.latent_steps, tune_steps=defaults.tune_steps)
+    settings = InversionSettings.from_config(defaults)
     out = ensure_dir(Path(args.out))
     seeds_dir = ensure_dir(out / "seeds")
     model = None if args.no_student else load_student(args.checkpoint, "cpu")[0]

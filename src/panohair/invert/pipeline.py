@@ -62,13 +62,13 @@ def write_novel_views(teacher, z: torch.Tensor, out: Path, resolution: int) -> l
     from panohair.supervision.gabor import CONFIDENCE_THRESHOLD, orientation_map
 
     cams = novel_view_cameras()
-    images = teacher_image(teacher, z, cams, resolution)
-    save_png(out / "novel_views.png", contact_sheet(list(images), len(cams)))
     try:
         with torch.no_grad():
             r = teacher.render(z.expand(len(cams), -1), cams, resolution, gabor=False)
     except InputError as exc:  # PanoHead without a segmenter: the student's previews still have both
+        save_png(out / "novel_views.png", contact_sheet(list(teacher_image(teacher, z, cams, resolution)), len(cams)))
         return [f"hair_mask.png and orientation.png not written ({exc}); see previews/"]
+    save_png(out / "novel_views.png", contact_sheet(list(r.image), len(cams)))
     gabor = orientation_map(r.image)
     weight = r.hair_mask[:, 0] * (gabor.confidence > CONFIDENCE_THRESHOLD)
     save_png(out / "hair_mask.png", contact_sheet([m.expand(3, -1, -1) for m in r.hair_mask], len(cams)))
@@ -103,8 +103,7 @@ def run(cfg: InvertConfig) -> None:
     teacher = setup.teacher
     out = ensure_dir(cfg.out)
     print(f"camera: {camera_text}, yaw {camera_yaw_degrees(camera):.1f} deg")
-    settings = InversionSettings(starts=cfg.starts, resolution=cfg.invert_resolution,
-                                 latent_steps=cfg.latent_steps, tune_steps=cfg.tune_steps, seed=cfg.seed)
+    settings = InversionSettings.from_config(cfg)
     t_all = time.perf_counter()
     with progress_bar() as bar:
         task = bar.add_task("inversion", total=settings.latent_steps + settings.tune_steps, status="random starts")
