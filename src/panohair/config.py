@@ -65,6 +65,12 @@ class TrainConfig:
     """Latents per step (per process under torchrun)."""
     views: int = 3
     """k views per latent, each overlapping the first by more than 70 %."""
+    steps_per_latent: int = 1
+    """Consecutive distillation steps that share one latent, its tri-grid and its k teacher views,
+    each step rendering the next of those views as its first (1 = the paper's fresh z every step).
+    On 2 CPU cores the teacher is ≈ 70 % of a step (tri-grid 1.4 s, three 256² views 1.8 s,
+    the student 1.4 s), so 3 makes a step ≈ 1.8× cheaper; the views other than the first overlap
+    the rendered one less surely than 70 %."""
     single_view: bool = False
     """Projection loss in the first view only (the paper's ablation)."""
     tangential: bool = True

@@ -86,3 +86,29 @@ def test_warmup_steps_train_the_geometry_alone_and_resume_across_the_boundary(tm
     resumed = Trainer(small(tmp_path / "b", warmup_steps=2, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
     rest = resumed.run()
     assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]
+
+
+def test_steps_per_latent_rotate_one_latents_views_and_resume_inside_a_block(tmp_path):
+    """With steps_per_latent = 3 the three steps of a block share the latent and the teacher's
+    views, each rendering a different one first; a run resumed in the middle of a block ends
+    bit-equal to an uninterrupted one."""
+    cfg = small(tmp_path / "r", steps_per_latent=3, steps=6)
+    trainer = Trainer(cfg, teacher=SyntheticTeacher(SMALL_TEACHER))
+    from panohair.train.trainer import step_generator
+
+    batches = [trainer._distillation_batch(s, step_generator(0, 0, s)) for s in range(4)]
+    z0, cams0, _, tg0 = batches[0]
+    for j in (1, 2):
+        z, cams, _, tg = batches[j]
+        assert torch.equal(z, z0)
+        assert torch.equal(cams[0], cams0[j])  # view j is rendered first
+        assert torch.equal(tg["image"][0], tg0["image"][j])
+        assert sorted(c.sum().item() for c in cams) == sorted(c.sum().item() for c in cams0)
+    assert not torch.equal(batches[3][0], z0)  # the next block draws a new latent
+
+    straight = Trainer(small(tmp_path / "a", steps_per_latent=3, steps=5), teacher=SyntheticTeacher(SMALL_TEACHER))
+    full = straight.run()
+    Trainer(small(tmp_path / "b", steps_per_latent=3, steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    resumed = Trainer(small(tmp_path / "b", steps_per_latent=3, steps=5, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    rest = resumed.run()
+    assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]

@@ -248,6 +248,7 @@ class Trainer:
         require(16 <= cfg.student_resolution <= 256, f"student resolution {cfg.student_resolution} is out of range [16, 256]")
         require(64 <= cfg.teacher_resolution <= 1024, f"teacher resolution {cfg.teacher_resolution} is out of range [64, 1024]")
         require(cfg.checkpoint_every >= 1, "checkpoint_every must be at least 1")
+        require(cfg.steps_per_latent >= 1, f"steps_per_latent {cfg.steps_per_latent} must be at least 1")
         self.cfg = cfg
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
@@ -323,11 +324,7 @@ class Trainer:
             loss.backward()
             self._all_reduce()
             return loss.detach(), terms, info
-        z = torch.randn(cfg.latents_per_step, 512, generator=g).to(self.device)
-        cameras = torch.cat([sample_overlapping_views(cfg.views, g) for _ in range(cfg.latents_per_step)]).to(self.device)
-        with torch.no_grad():
-            trigrid = self.teacher.trigrid(z)
-        targets = teacher_targets(self.teacher, z, cameras, cfg.teacher_resolution, cfg.student_resolution)
+        z, cameras, trigrid, targets = self._distillation_batch(self.step if batch_step is None else batch_step, g)
         terms, info = distillation_terms(self.model, self.teacher, z, trigrid, cameras, targets, cfg, g)
         loss = total_loss(terms, self.weights, self.step)
         first = torch.arange(z.shape[0], device=cameras.device) * cfg.views
@@ -351,6 +348,38 @@ class Trainer:
                 cached = (block, z, self.teacher.trigrid(z))
             self._warmup_cache = cached
         return cached[1], cached[2]
+
+    def _distillation_batch(self, step: int, g: torch.Generator) -> tuple[Tensor, Tensor, Tensor, dict[str, Tensor]]:
+        """Latents (B, 512), cameras (B·k, 25), tri-grids and teacher targets of a distillation step.
+
+        Steps come in blocks of ``steps_per_latent``: the block's first step draws the latents and
+        views from its own generator ``g`` (with 1, every step: the paper's schedule), the others
+        reuse them (recomputed from that step's generator after a resume, so resuming anywhere
+        gives the same batches) and rotate each latent's views so that step j of the block renders
+        view j mod k.
+        """
+        cfg = self.cfg
+        turn = (step - cfg.warmup_steps) % cfg.steps_per_latent
+        block = step - turn
+        cached = getattr(self, "_batch_cache", None)
+        if cached is None or cached[0] != block:
+            source = g if turn == 0 else step_generator(cfg.seed, self.rank, block)
+            z = torch.randn(cfg.latents_per_step, 512, generator=source).to(self.device)
+            cameras = torch.cat([sample_overlapping_views(cfg.views, source) for _ in range(cfg.latents_per_step)]).to(self.device)
+            with torch.no_grad():
+                trigrid = self.teacher.trigrid(z)
+            targets = teacher_targets(self.teacher, z, cameras, cfg.teacher_resolution, cfg.student_resolution)
+            cached = (block, z, cameras, trigrid, targets)
+            self._batch_cache = cached if cfg.steps_per_latent > 1 else None
+        _, z, cameras, trigrid, targets = cached
+        j = turn % cfg.views
+        if j:
+            k = cfg.views
+            local = torch.tensor([j] + [i for i in range(k) if i != j])
+            order = (torch.arange(z.shape[0])[:, None] * k + local).reshape(-1).to(cameras.device)
+            cameras = cameras[order]
+            targets = {key: value[order] for key, value in targets.items()}
+        return z, cameras, trigrid, targets
 
     def _all_reduce(self) -> None:
         if self.world > 1:
