@@ -87,8 +87,9 @@ class TrainConfig:
     """Adam learning rate."""
     density_decay_end: int = 20000
     """Step at which the density loss weight δ(t) reaches 0 (paper: 20k)."""
-    eikonal: float = 0.1
-    """Weight of the eikonal term (our addition; 0 for the paper's exact loss)."""
+    eikonal: float = 0.01
+    """Weight of the eikonal term (our addition; 0 for the paper's exact loss; why 0.01:
+    train/losses.py LossWeights)."""
     warmup_steps: int = 2000
     """Geometry warm-up: the first steps train the SDF with the occupancy and eikonal terms at 3D
     points, nothing rendered (≈ 0.5 s a step on 2 CPU cores); the full distillation follows, from

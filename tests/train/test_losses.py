@@ -320,7 +320,7 @@ def test_total_loss_combines_weighted_terms():
                             "occupancy": torch.tensor(1.0)}, w, 0)
     torch.testing.assert_close(parts["occupancy"], torch.tensor(1.0))
     torch.testing.assert_close(weighted_terms({"occupancy": torch.tensor(1.0)}, w, 25000)["occupancy"], torch.tensor(0.0))
-    torch.testing.assert_close(parts["eikonal"], torch.tensor(0.1))
+    torch.testing.assert_close(parts["eikonal"], torch.tensor(0.01))
     torch.testing.assert_close(parts["tangential"], torch.tensor(1.0))
     assert total_loss({}, w, 0).item() == 0.0
     with pytest.raises(KeyError):

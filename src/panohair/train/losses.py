@@ -59,8 +59,12 @@ class LossWeights:
         E[(|∇s| − 1)²] keeps s a distance function, so that (a) the zero level set is a clean,
         single surface for marching cubes and the first-sign-change surface points are well
         bracketed, (b) ∇s/|∇s| in L_tan is a meaningful normal (not noise from a flat or folded
-        field), and (c) β keeps its meaning as a length scale in SDF2Dens. 0.1 is the usual
-        VolSDF/NeuS-scale weight; set 0 for the paper's exact loss.
+        field), and (c) β keeps its meaning as a length scale in SDF2Dens. The weight is 0.01,
+        a tenth of the usual VolSDF/NeuS weight, because it competes with the occupancy term for
+        the geometry: from the same checkpoint, 240 geometry warm-up steps reached an occupancy
+        IoU of 0.79 with 0.1 and 0.86 with 0.01 (mean of seeds 1000–1002); the price is a steeper
+        field near the surface (median |∇s| 1.7 where |s| < 0.03), which β absorbs in rendering
+        and normalising absorbs in the normals. Set 0 for the paper's exact loss.
     """
 
     density: float = 1e-4
@@ -69,7 +73,7 @@ class LossWeights:
     hair: float = 10.0
     tangential: float = 10.0
     projection: float = 10.0
-    eikonal: float = 0.1
+    eikonal: float = 0.01
     occupancy: float = 1.0
 
 
