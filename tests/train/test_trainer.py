@@ -112,3 +112,18 @@ def test_steps_per_latent_rotate_one_latents_views_and_resume_inside_a_block(tmp
     resumed = Trainer(small(tmp_path / "b", steps_per_latent=3, steps=5, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
     rest = resumed.run()
     assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]
+
+
+def test_a_geometry_phase_after_distillation_by_resuming_with_a_later_warmup(tmp_path):
+    """The shipped schedule's geometry phases: a distilled run resumed with --warmup-steps beyond
+    its step trains geometry-only steps up to it, then distils again from a fresh Adam state."""
+    Trainer(small(tmp_path, steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    resumed = Trainer(small(tmp_path, steps=5, warmup_steps=4, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert resumed.optimizer.state  # the distillation's moments came back with the checkpoint
+    rows = [resumed.train_step() for _ in range(2)]
+    assert all({k for k in r if k.startswith("raw/")} == {"raw/occupancy", "raw/eikonal"} for r in rows)
+    assert resumed.step == 4
+    distilled = resumed.train_step()
+    assert "raw/projection" in distilled
+    steps = {int(s["step"]) for s in resumed.optimizer.state.values()}
+    assert steps == {1}, steps  # the state was cleared at the boundary: one step since
