@@ -127,3 +127,9 @@ def test_a_geometry_phase_after_distillation_by_resuming_with_a_later_warmup(tmp
     assert "raw/projection" in distilled
     steps = {int(s["step"]) for s in resumed.optimizer.state.values()}
     assert steps == {1}, steps  # the state was cleared at the boundary: one step since
+
+
+def test_resume_takes_the_learning_rate_of_the_resumed_run(tmp_path):
+    Trainer(small(tmp_path, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    resumed = Trainer(small(tmp_path, steps=2, lr=1e-4, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert [g["lr"] for g in resumed.optimizer.param_groups] == [1e-4]

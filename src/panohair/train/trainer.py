@@ -303,6 +303,8 @@ class Trainer:
             raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
         load_state_strict(self.model, tensors, prefix="student.", source=str(path))
         optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
+        for group in self.optimizer.param_groups:  # --lr of the resumed run wins (same in an exact resume)
+            group["lr"] = self.cfg.lr
         self.step = int(meta["step"])
         self.history = list(meta.get("history", []))
         self.skipped = int(meta.get("skipped", 0))
