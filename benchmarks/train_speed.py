@@ -1,10 +1,12 @@
-"""Training speed at the default configuration, split into teacher and student time.
+"""Training speed at the shipped configuration, split into teacher and student time.
 
-Prints seconds per step, steps per second, and the share of a step spent producing the teacher's
-supervision (tri-grid, renders, Gabor maps) against the student's render, losses and backward
-pass, measured in the same run. Also the seconds per seed-view of `panohair eval`'s student pass.
+Times ``Trainer.train_step`` itself (distillation steps) with one latent per step (the paper's
+schedule, the baseline) and with ``--steps-per-latent 3`` (the shipped run's), in the same run:
+seconds per step, steps per second, the share of a step spent producing the teacher's supervision
+(tri-grid, renders, Gabor maps) and the ratio. Also the seconds per seed-view of `panohair eval`'s
+student pass.
 
-    .venv/bin/python benchmarks/train_speed.py [--steps 5]
+    .venv/bin/python benchmarks/train_speed.py [--steps 6]
 """
 
 from __future__ import annotations
@@ -12,55 +14,54 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from panohair.config import TrainConfig
 from panohair.eval.evaluate import student_views
-from panohair.geometry.cameras import sample_overlapping_views, standard_views
-from panohair.train.losses import total_loss
-from panohair.train.trainer import (
-    Trainer,
-    distillation_terms,
-    step_generator,
-    teacher_targets,
-)
+from panohair.geometry.cameras import standard_views
+from panohair.train.trainer import Trainer
+
+
+def time_steps(cfg: TrainConfig, steps: int) -> tuple[Trainer, float, float]:
+    """(trainer, seconds per step, of which the teacher's batch) over ``steps`` steps after one
+    uncounted step (which warms caches and starts a block)."""
+    trainer = Trainer(cfg)
+    batch, spent = trainer._distillation_batch, []
+
+    def timed(step, g):
+        t0 = time.perf_counter()
+        out = batch(step, g)
+        spent.append(time.perf_counter() - t0)
+        return out
+
+    trainer._distillation_batch = timed
+    trainer.train_step()
+    spent.clear()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        trainer.train_step()
+    return trainer, (time.perf_counter() - t0) / steps, sum(spent) / steps
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--steps", type=int, default=6, help="counted steps per setting (a multiple of 3)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = TrainConfig(out=Path(tmp))
-        trainer = Trainer(cfg)
-        teacher_s, student_s = [], []
-        for step in range(args.steps + 1):  # the first step warms up caches and is not counted
-            g = step_generator(cfg.seed, 0, step)
-            z = torch.randn(cfg.latents_per_step, 512, generator=g)
-            cams = sample_overlapping_views(cfg.views, g)
-            t0 = time.perf_counter()
-            with torch.no_grad():
-                trigrid = trainer.teacher.trigrid(z)
-            targets = teacher_targets(trainer.teacher, z, cams, cfg.teacher_resolution, cfg.student_resolution)
-            t1 = time.perf_counter()
-            terms, _ = distillation_terms(trainer.model, trainer.teacher, z, trigrid, cams, targets, cfg, g)
-            loss = total_loss(terms, trainer.weights, step)
-            trainer.optimizer.zero_grad()
-            loss.backward()
-            trainer.optimizer.step()
-            t2 = time.perf_counter()
-            if step:
-                teacher_s.append(t1 - t0)
-                student_s.append(t2 - t1)
-        t_teacher = sum(teacher_s) / len(teacher_s)
-        t_student = sum(student_s) / len(student_s)
-        total = t_teacher + t_student
-        print(f"train step ({cfg.views} views, student {cfg.student_resolution}², teacher {cfg.teacher_resolution}², "
-              f"{cfg.coarse_samples}+{cfg.fine_samples} samples, torch threads {torch.get_num_threads()}): "
-              f"{total:.2f} s/step = {1 / total:.3f} steps/s; teacher {t_teacher:.2f} s, student {t_student:.2f} s, "
-              f"teacher/student ratio {t_teacher / t_student:.2f}x")
+        base = TrainConfig(out=Path(tmp), warmup_steps=0)
+        per_step = {}
+        for r in (1, 3):
+            cfg = replace(base, out=Path(tmp) / f"r{r}", steps_per_latent=r)
+            trainer, total, t_teacher = time_steps(cfg, args.steps)
+            per_step[r] = total
+            print(f"train step, steps_per_latent {r} ({cfg.views} views, student {cfg.student_resolution}², "
+                  f"teacher {cfg.teacher_resolution}², {cfg.coarse_samples}+{cfg.fine_samples} samples, torch threads "
+                  f"{torch.get_num_threads()}): {total:.2f} s/step = {1 / total:.3f} steps/s; teacher {t_teacher:.2f} s "
+                  f"({100 * t_teacher / total:.0f} %), student {total - t_teacher:.2f} s")
+        print(f"steps_per_latent 3 vs 1: {per_step[1] / per_step[3]:.2f}x the steps per second")
         z = torch.randn(1, 512, generator=torch.Generator().manual_seed(1000))
         trigrid = trainer.teacher.trigrid(z)
         cams = standard_views(1000, 5)

@@ -69,7 +69,7 @@ class TrainConfig:
     """Consecutive distillation steps that share one latent, its tri-grid and its k teacher views,
     each step rendering the next of those views as its first (1 = the paper's fresh z every step).
     On 2 CPU cores the teacher is ≈ 70 % of a step (tri-grid 1.4 s, three 256² views 1.8 s,
-    the student 1.4 s), so 3 makes a step ≈ 1.8× cheaper; the views other than the first overlap
+    the student 1.4 s), so 3 makes a step 1.9× cheaper (benchmarks/train_speed.py); the views other than the first overlap
     the rendered one less surely than 70 %."""
     single_view: bool = False
     """Projection loss in the first view only (the paper's ablation)."""
