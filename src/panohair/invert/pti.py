@@ -66,13 +66,13 @@ class InversionSettings:
     """Stage 1 learning rate on PanoHead's W+ (PTI's)."""
     panohead_tune_lr: float = 3e-4
     """Stage 2 learning rate on PanoHead's weights (PTI's)."""
+    seed: int = 0
 
     @classmethod
     def from_config(cls, cfg) -> InversionSettings:
         """The settings ``panohair invert`` runs with (an InvertConfig's budgets and seed)."""
         return cls(starts=cfg.starts, resolution=cfg.invert_resolution, latent_steps=cfg.latent_steps,
                    tune_steps=cfg.tune_steps, seed=cfg.seed)
-    seed: int = 0
 
 
 @dataclass
