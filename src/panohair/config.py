@@ -145,6 +145,8 @@ class EvalConfig:
     """Training steps per ablation setting (a reduced budget)."""
     ablation_seed: int = 0
     """Training seed of the ablation runs."""
+    ablation_steps_per_latent: int = 1
+    """--steps-per-latent of the ablation runs (3 gives 1.9× the steps per hour on a CPU)."""
     device: str = "cpu"
     """Torch device."""
 

@@ -46,7 +46,8 @@ def test_ablation_trains_and_tables_the_four_settings(tmp_path):
     from panohair.config import EvalConfig
     from panohair.eval.evaluate import run_ablation
 
-    cfg = EvalConfig(out=tmp_path, seeds="1000", views=1, resolution=64, ablation=True, ablation_steps=1)
+    cfg = EvalConfig(out=tmp_path, seeds="1000", views=1, resolution=64, ablation=True, ablation_steps=1,
+                     ablation_steps_per_latent=2)
     small = {"student_resolution": 16, "teacher_resolution": 64, "coarse_samples": 16, "fine_samples": 8,
              "hidden": 16, "log_every": 1, "warmup_steps": 2}
     teacher = SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))
@@ -57,6 +58,7 @@ def test_ablation_trains_and_tables_the_four_settings(tmp_path):
     saved = json.loads((tmp_path / "ablation" / "single_view_no_l_tan" / "checkpoint.json").read_text())
     train = saved.get("meta", saved)["train"]
     assert train["single_view"] == "True" and train["tangential"] == "False"
+    assert train["steps_per_latent"] == "2"
     # One shared warm-up (2 steps), then ablation_steps of each setting on top of it.
     assert saved.get("meta", saved)["step"] == 3
     assert (tmp_path / "ablation" / "warmup" / "checkpoint.json").exists()

@@ -208,7 +208,8 @@ def run_ablation(cfg: EvalConfig, seeds: list[int], device, cache: Path, out: Pa
                            "settings": {}}
     # The geometry warm-up has no orientation term, so it is the same for all four settings: it
     # runs once (DIR/ablation/warmup) and each setting starts from a copy of its checkpoint.
-    base = replace(TrainConfig(out=out / "ablation" / "warmup", seed=cfg.ablation_seed, device=str(device)),
+    base = replace(TrainConfig(out=out / "ablation" / "warmup", seed=cfg.ablation_seed, device=str(device),
+                               steps_per_latent=cfg.ablation_steps_per_latent),
                    **dict(train_overrides or {}))
     warm = None
     if base.warmup_steps > 0:
@@ -247,6 +248,8 @@ def run(cfg: EvalConfig) -> dict:
     require(64 <= cfg.resolution <= 1024, f"resolution {cfg.resolution} is out of range [64, 1024]")
     require(1 <= cfg.views <= 64, f"views {cfg.views} is out of range [1, 64]")
     require(cfg.ablation_steps >= 1, f"--ablation-steps {cfg.ablation_steps} must be at least 1")
+    require(cfg.ablation_steps_per_latent >= 1,
+            f"--ablation-steps-per-latent {cfg.ablation_steps_per_latent} must be at least 1")
     seeds = parse_seeds(cfg.seeds)
     device = resolve_device(cfg.device)
     if cfg.ablation:
