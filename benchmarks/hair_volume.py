@@ -9,7 +9,8 @@ stages as ``panohair extract``, timed per stage). The volume's voxels are compar
 hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and the mesh is checked
 watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
 labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
-on their own). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
+on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
+student's errors costs the IoU). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
 
 Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
 reference path), and the line reports the sparse/dense ratio of seconds and evaluations
@@ -47,18 +48,26 @@ def main() -> None:
     ap.add_argument("--seeds", default="1000-1099")
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--checkpoint", default=None)
-    ap.add_argument("--truth-fields", action="store_true")
+    ap.add_argument("--truth-fields", action="store_true", help="--surface truth --labels truth")
+    ap.add_argument("--surface", choices=("student", "truth"), default="student",
+                    help="whose SDF gives the head-and-hair surface")
+    ap.add_argument("--labels", choices=("student", "truth"), default="student",
+                    help="whose hair labels its vertices get")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the per-seed rows here")
     ap.add_argument("--no-dense-baseline", action="store_true")
     args = ap.parse_args()
+    if args.truth_fields:
+        args.surface = args.labels = "truth"
+    args.truth_fields = args.surface == args.labels == "truth"
+    mixed = args.surface != args.labels
     if args.threads:
         torch.set_num_threads(args.threads)
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
     from panohair.extract.grid import GridSpec, sparse_sdf_grid
-    from panohair.extract.head import HeadMesh
+    from panohair.extract.head import HeadMesh, extract_head, vertex_attributes
     from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
@@ -71,17 +80,30 @@ def main() -> None:
     for seed in seeds:
         heads = SyntheticHeads.from_seed(seed)
         t0 = time.perf_counter()
-        if args.truth_fields:
+        if args.truth_fields or mixed:
+            from panohair.teachers.registry import seed_latent
             from panohair.volume.scalp import procedural_scalp
 
-            grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
-            v, f = marching_cubes(grid, spec.bound)
-            with torch.no_grad():
-                lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
-            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, {"grid_evaluations": gstats["evaluations"]})
-            vol = hair_volume(head, procedural_scalp())
+            trigrid = None
+            if mixed:
+                with torch.no_grad():
+                    trigrid = setup.teacher.trigrid(seed_latent(setup.teacher, seed).to(setup.device))
+            if args.surface == "truth":
+                grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
+                v, f = marching_cubes(grid, spec.bound)
+                evaluations = gstats["evaluations"]
+            else:
+                student_head = extract_head(setup.model, trigrid, spec)
+                grid, v, f = student_head.sdf, student_head.vertices, student_head.faces
+                evaluations = student_head.stats["grid_evaluations"]
+            if args.labels == "truth":
+                with torch.no_grad():
+                    lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
+            else:
+                lab = vertex_attributes(setup.model, trigrid, v)[0]
+            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, {"grid_evaluations": evaluations})
+            vol = hair_volume(head, procedural_scalp() if setup is None else setup.scalp)
             timings = {"total": time.perf_counter() - t0}
-            evaluations = gstats["evaluations"]
         else:
             ex, timings = extract_seed(setup, seed)
             vol = ex.volume
@@ -99,7 +121,7 @@ def main() -> None:
         print(json.dumps(row), flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
     baseline = ""
-    if not args.no_dense_baseline:
+    if not args.no_dense_baseline and not mixed:
         if args.truth_fields:
             from panohair.extract.grid import dense_sdf_grid
 
@@ -118,7 +140,8 @@ def main() -> None:
                     f"({dense_evals / rows[0]['evaluations']:.0f}x fewer)")
     ious = np.array([r["iou"] for r in rows])
     secs = np.array([r["seconds"] for r in rows])
-    what = "exact teacher fields" if args.truth_fields else "student"
+    what = ("exact teacher fields" if args.truth_fields else "student" if not mixed
+            else f"{args.surface} surface, {args.labels} labels")
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "

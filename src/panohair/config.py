@@ -97,6 +97,9 @@ class TrainConfig:
     occupancy: float = 1.0
     """Weight of the occupancy term (our addition, × δ(t): moves the initial sphere onto the
     teacher's head, which the density L1 cannot do from afar; 0 for the paper's exact loss)."""
+    near_surface: int = 0
+    """Occupancy points per latent drawn around the teacher's surface (N(0, 5 mm²) about crossings
+    found by bisection between the uniform box points), besides the uniform ones."""
     checkpoint_every: int = 100
     """Steps between checkpoints (a killed run loses at most this many)."""
     log_every: int = 10

@@ -133,3 +133,48 @@ def test_resume_takes_the_learning_rate_of_the_resumed_run(tmp_path):
     Trainer(small(tmp_path, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     resumed = Trainer(small(tmp_path, steps=2, lr=1e-4, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
     assert [g["lr"] for g in resumed.optimizer.param_groups] == [1e-4]
+
+
+class _SphereTeacher:
+    """A teacher whose only shape is a sphere of radius 0.2 (density 2 inside, 0 outside)."""
+
+    radius = 0.2
+
+    def density(self, z, points, beta=None):
+        return 2.0 * (points.norm(dim=-1) < self.radius).float()
+
+    def surface_density(self, beta=None):
+        return 1.0
+
+
+def test_near_surface_points_lie_on_the_teachers_surface():
+    from panohair.train.trainer import near_surface_points, teacher_inside
+
+    teacher = _SphereTeacher()
+    g = torch.Generator().manual_seed(0)
+    box = (torch.rand(2, 16384, 3, generator=g) * 2 - 1) * 0.5
+    box[1] = box[1] * 0.1 + 0.4  # the second latent's points all outside the sphere
+    z = torch.zeros(2, 512)
+    inside = teacher_inside(teacher, z, box, 0.01)
+    assert inside[0].any() and not inside[1].any()
+    exact = near_surface_points(teacher, z, box, inside, 500, 0.01, g, sigma=0.0)
+    assert exact.shape == (2, 500, 3)
+    r = exact[0].norm(dim=-1)
+    # Crossing segments of up to ≈ 10 cm, 8 bisections: well within a millimetre of the surface.
+    assert (r - teacher.radius).abs().max() < 5e-4, (r - teacher.radius).abs().max()
+    assert r.std() < 1e-3 and exact[0].std(0).min() > 0.08  # spread over the sphere, not one spot
+    assert torch.equal(exact[1], box[1, :500])  # no crossing: the uniform points are kept
+    noisy = near_surface_points(teacher, z, box, inside, 500, 0.01, g)[0].norm(dim=-1) - teacher.radius
+    assert 0.003 < noisy.std() < 0.015 and noisy.abs().mean() < 0.01
+
+
+def test_near_surface_occupancy_points_train_and_resume_exactly(tmp_path):
+    cfg = dict(warmup_steps=2, steps=4, near_surface=256)
+    straight = Trainer(small(tmp_path / "a", **cfg), teacher=SyntheticTeacher(SMALL_TEACHER))
+    full = straight.run()
+    assert all(torch.isfinite(torch.tensor([r["loss"] for r in full])))
+    Trainer(small(tmp_path / "b", **{**cfg, "steps": 1}), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    rest = Trainer(small(tmp_path / "b", **cfg, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]
+    plain = Trainer(small(tmp_path / "c", warmup_steps=2, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    assert plain[0]["loss"] != full[0]["loss"]  # the extra points enter the occupancy term

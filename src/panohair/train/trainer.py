@@ -118,11 +118,67 @@ OCCUPANCY_POINTS = 8192
 student's ray samples (which lie where its surface is, or should move to)."""
 
 
-def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float) -> Tensor:
-    """Occupancy BCE at world points (B, M, 3) against the teacher's inside/outside there."""
-    with torch.no_grad():
-        inside = (teacher.density(z, points, beta=beta) > teacher.surface_density(beta)).float()
-    return occupancy_bce(model.sdf(trigrid, points), inside)
+NEAR_SURFACE_SIGMA = 0.005
+"""Spread (world units) of the occupancy term's points around the teacher's surface."""
+NEAR_SURFACE_BISECTIONS = 8
+"""Bisections of a crossing segment (box points are ≈ 4 cm apart, the nearest of the candidates
+up to ≈ 10 cm): the crossing is found to ≲ 0.3 mm."""
+NEAR_SURFACE_CANDIDATES = 4096
+"""Outside points among which each inside point's nearest one is sought."""
+
+
+@torch.no_grad()
+def teacher_inside(teacher, z: Tensor, points: Tensor, beta: float) -> Tensor:
+    """(B, M) bool: the teacher's density at world points (B, M, 3) is above its surface density."""
+    return teacher.density(z, points, beta=beta) > teacher.surface_density(beta)
+
+
+@torch.no_grad()
+def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, count: int, beta: float,
+                        generator: torch.Generator, sigma: float = NEAR_SURFACE_SIGMA) -> Tensor:
+    """(B, count, 3) points scattered by N(0, σ²) around the teacher's surface, for any teacher.
+
+    points (B, M, 3) with the teacher's labels inside (B, M) bool (the uniform box points the
+    step draws anyway): ``count`` inside points, drawn at random, are each paired with their
+    nearest outside point; the segment between them crosses the surface, and bisecting it
+    against the teacher's labels finds a crossing. Uniform points alone put few samples where
+    the surface is decided (a head fills ≈ 5 % of the box), so the occupancy term places the
+    surface only to about the box points' spacing. A latent whose points are all inside or all
+    outside keeps uniform points.
+    """
+    n_lat = points.shape[0]
+    lo = points[:, :count].clone()
+    hi = points[:, :count].clone()
+    found = torch.zeros(n_lat, dtype=torch.bool, device=points.device)
+    for b in range(n_lat):
+        ins, outs = points[b][inside[b]], points[b][~inside[b]]
+        if len(ins) == 0 or len(outs) == 0:
+            continue
+        a = ins[torch.randint(0, len(ins), (count,), generator=generator).to(points.device)]
+        cand = outs[torch.randint(0, len(outs), (min(NEAR_SURFACE_CANDIDATES, len(outs)),),
+                                  generator=generator).to(points.device)]
+        lo[b], hi[b] = a, cand[torch.cdist(a, cand).argmin(1)]
+        found[b] = True
+    for _ in range(NEAR_SURFACE_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        m_in = teacher_inside(teacher, z, mid, beta)[..., None]
+        lo, hi = torch.where(m_in, mid, lo), torch.where(m_in, hi, mid)
+    noise = torch.randn(n_lat, count, 3, generator=generator).to(points.device) * sigma
+    surface = torch.where(found[:, None, None], 0.5 * (lo + hi), lo)
+    return surface + noise * found[:, None, None]
+
+
+def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float,
+                  near_surface: int = 0, generator: torch.Generator | None = None) -> Tensor:
+    """Occupancy BCE at world points (B, M, 3) against the teacher's inside/outside there, and at
+    ``near_surface`` more points per latent around the teacher's surface
+    (:func:`near_surface_points`, drawn from the first M points' labels)."""
+    inside = teacher_inside(teacher, z, points, beta)
+    if near_surface > 0:
+        near = near_surface_points(teacher, z, points, inside, near_surface, beta, generator)
+        points = torch.cat([points, near], dim=1)
+        inside = torch.cat([inside, teacher_inside(teacher, z, near, beta)], dim=1)
+    return occupancy_bce(model.sdf(trigrid, points), inside.float())
 
 
 def _box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
@@ -130,23 +186,30 @@ def _box_points(n_lat: int, count: int, generator: torch.Generator, device) -> T
 
 
 def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins: Tensor, dirs: Tensor,
-                   out, beta: float, generator: torch.Generator) -> Tensor:
-    """The occupancy BCE (train/losses.py) at uniform box points and a random subset of the
-    rendered rays' samples. origins, dirs: (B, R, 3); out: the student's RenderOutput."""
+                   out, beta: float, generator: torch.Generator, near_surface: int = 0) -> Tensor:
+    """The occupancy BCE (train/losses.py) at uniform box points, a random subset of the
+    rendered rays' samples and ``near_surface`` points around the teacher's surface.
+    origins, dirs: (B, R, 3); out: the student's RenderOutput."""
     n_lat = z.shape[0]
     box = _box_points(n_lat, OCCUPANCY_POINTS, generator, trigrid.device)
     ts = out.t_samples.detach().reshape(n_lat, -1)
     pick = torch.randint(0, ts.shape[1], (n_lat, OCCUPANCY_POINTS), generator=generator).to(trigrid.device)
     ray = (pick // out.t_samples.shape[-1])[..., None].expand(-1, -1, 3)
     on_rays = origins.gather(1, ray) + ts.gather(1, pick)[..., None] * dirs.gather(1, ray)
-    return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays], dim=1), beta)
+    if near_surface <= 0:
+        return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays], dim=1), beta)
+    # The near-surface points are found from the box points' labels (the ray samples cluster).
+    inside = teacher_inside(teacher, z, box, beta)
+    near = near_surface_points(teacher, z, box, inside, near_surface, beta, generator)
+    return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays, near], dim=1), beta)
 
 
 WARMUP_EIKONAL_POINTS = 4096
 """Box points per latent at which the warm-up's eikonal term holds |∇s| near 1."""
 
 
-def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
+def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator: torch.Generator,
+                 near_surface: int = 0) -> tuple[dict[str, Tensor], dict]:
     """A geometry warm-up step: the occupancy term at uniform box points, and the eikonal term at
     some of them; nothing rendered.
 
@@ -161,7 +224,7 @@ def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator:
     """
     beta = float(model.sdf2dens.beta.detach())
     points = _box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
-    terms = {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta)}
+    terms = {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta, near_surface, generator)}
     _, grad = model.sdf_and_normal(trigrid, points[:, :WARMUP_EIKONAL_POINTS], create_graph=True)
     terms["eikonal"] = eikonal_loss(grad.reshape(-1, 3))
     return terms, {"beta": beta}
@@ -199,7 +262,8 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
         teacher_density = teacher.density(z, mids.reshape(n_lat, -1, 3), beta=float(beta))
     terms["density"] = density_l1(out.density.reshape(n_lat, -1), teacher_density)
     if cfg.occupancy > 0:
-        terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta), generator)
+        terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta), generator,
+                                            cfg.near_surface)
     terms["image"] = image_mse(image, targets["image"][first])
     # Labels are learnt where the student has a surface; the silhouette itself is the image and
     # density terms' job (a missed pixel has no label to correct).
@@ -320,7 +384,7 @@ class Trainer:
         g = step_generator(cfg.seed, self.rank, self.step if batch_step is None else batch_step)
         if self.step < cfg.warmup_steps:
             z, trigrid = self._warmup_latents(self.step if batch_step is None else batch_step)
-            terms, info = warmup_terms(self.model, self.teacher, z, trigrid, g)
+            terms, info = warmup_terms(self.model, self.teacher, z, trigrid, g, cfg.near_surface)
             loss = total_loss(terms, self.weights, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
