@@ -176,5 +176,6 @@ def test_near_surface_occupancy_points_train_and_resume_exactly(tmp_path):
     Trainer(small(tmp_path / "b", **{**cfg, "steps": 1}), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     rest = Trainer(small(tmp_path / "b", **cfg, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     assert [r["loss"] for r in rest[-3:]] == [r["loss"] for r in full[-3:]]
-    plain = Trainer(small(tmp_path / "c", warmup_steps=2, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    plain = Trainer(small(tmp_path / "c", warmup_steps=2, steps=1, near_surface=0),
+                    teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     assert plain[0]["loss"] != full[0]["loss"]  # the extra points enter the occupancy term
