@@ -99,8 +99,8 @@ class TrainConfig:
     teacher's head, which the density L1 cannot do from afar; 0 for the paper's exact loss)."""
     near_surface: int = 4096
     """Occupancy points per latent drawn around the teacher's surface (N(0, 5 mm²) about crossings
-    found by bisection between the uniform box points), besides the uniform ones (0: uniform
-    only). Measured, 800 geometry steps from one checkpoint: occupancy IoU with the teacher 0.889
+    found by bisection between the uniform box points), besides the uniform ones (0 to 8192; 0:
+    uniform only). Measured, 800 geometry steps from one checkpoint: occupancy IoU with the teacher 0.889
     without them, 0.917 with 4096; hair-volume IoU (256³, seeds 1000–1019) 0.566 vs 0.613."""
     checkpoint_every: int = 100
     """Steps between checkpoints (a killed run loses at most this many)."""

@@ -179,3 +179,25 @@ def test_near_surface_occupancy_points_train_and_resume_exactly(tmp_path):
     plain = Trainer(small(tmp_path / "c", warmup_steps=2, steps=1, near_surface=0),
                     teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     assert plain[0]["loss"] != full[0]["loss"]  # the extra points enter the occupancy term
+
+
+@pytest.mark.parametrize("count", [-1, 8193])
+def test_near_surface_out_of_range_is_a_one_line_error(tmp_path, capsys, count):
+    from panohair.cli import main
+
+    assert main(["train", "--out", str(tmp_path), "--near-surface", str(count)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--near-surface" in err[0] and "out of range" in err[0]
+    assert not (tmp_path / "checkpoint.json").exists()
+
+
+def test_a_latent_without_a_crossing_keeps_uniform_points_even_beyond_its_count():
+    from panohair.train.trainer import near_surface_points, teacher_inside
+
+    teacher = _SphereTeacher()
+    g = torch.Generator().manual_seed(1)
+    box = torch.rand(1, 100, 3, generator=g) * 0.05 + 0.4  # all outside, fewer than asked for
+    z = torch.zeros(1, 512)
+    pts = near_surface_points(teacher, z, box, teacher_inside(teacher, z, box, 0.01), 300, 0.01, g)
+    assert pts.shape == (1, 300, 3)
+    assert torch.equal(pts[0], box[0, torch.arange(300) % 100])  # the box points, repeated

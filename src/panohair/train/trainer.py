@@ -144,15 +144,16 @@ def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, coun
     against the teacher's labels finds a crossing. Uniform points alone put few samples where
     the surface is decided (a head fills ≈ 5 % of the box), so the occupancy term places the
     surface only to about the box points' spacing. A latent whose points are all inside or all
-    outside keeps uniform points.
+    outside keeps its uniform points (cycled when there are fewer than ``count``).
     """
     n_lat = points.shape[0]
-    lo = points[:, :count].clone()
-    hi = points[:, :count].clone()
+    lo = points.new_empty(n_lat, count, 3)
+    hi = lo.clone()
     found = torch.zeros(n_lat, dtype=torch.bool, device=points.device)
-    for b in range(n_lat):
+    for b in range(n_lat):  # per latent (B is 1–4), not per point
         ins, outs = points[b][inside[b]], points[b][~inside[b]]
         if len(ins) == 0 or len(outs) == 0:
+            lo[b] = hi[b] = points[b, torch.arange(count, device=points.device) % points.shape[1]]
             continue
         a = ins[torch.randint(0, len(ins), (count,), generator=generator).to(points.device)]
         cand = outs[torch.randint(0, len(outs), (min(NEAR_SURFACE_CANDIDATES, len(outs)),),
@@ -169,16 +170,21 @@ def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, coun
 
 
 def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float,
-                  near_surface: int = 0, generator: torch.Generator | None = None) -> Tensor:
-    """Occupancy BCE at world points (B, M, 3) against the teacher's inside/outside there, and at
-    ``near_surface`` more points per latent around the teacher's surface
-    (:func:`near_surface_points`, drawn from the first M points' labels)."""
+                  near_surface: int = 0, generator: torch.Generator | None = None,
+                  extra: Tensor | None = None) -> Tensor:
+    """Occupancy BCE against the teacher's inside/outside at uniform world points (B, M, 3), at
+    ``near_surface`` more points per latent around the teacher's surface (:func:`near_surface_points`,
+    found from the uniform points' labels) and at ``extra`` points (B, E, 3) (the rays' samples,
+    which cluster and so are no help in finding the surface)."""
     inside = teacher_inside(teacher, z, points, beta)
+    parts, labels = [points], [inside]
     if near_surface > 0:
-        near = near_surface_points(teacher, z, points, inside, near_surface, beta, generator)
-        points = torch.cat([points, near], dim=1)
-        inside = torch.cat([inside, teacher_inside(teacher, z, near, beta)], dim=1)
-    return occupancy_bce(model.sdf(trigrid, points), inside.float())
+        parts.append(near_surface_points(teacher, z, points, inside, near_surface, beta, generator))
+    if extra is not None:
+        parts.append(extra)
+    for more in parts[1:]:
+        labels.append(teacher_inside(teacher, z, more, beta))
+    return occupancy_bce(model.sdf(trigrid, torch.cat(parts, dim=1)), torch.cat(labels, dim=1).float())
 
 
 def _box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
@@ -196,12 +202,7 @@ def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins:
     pick = torch.randint(0, ts.shape[1], (n_lat, OCCUPANCY_POINTS), generator=generator).to(trigrid.device)
     ray = (pick // out.t_samples.shape[-1])[..., None].expand(-1, -1, 3)
     on_rays = origins.gather(1, ray) + ts.gather(1, pick)[..., None] * dirs.gather(1, ray)
-    if near_surface <= 0:
-        return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays], dim=1), beta)
-    # The near-surface points are found from the box points' labels (the ray samples cluster).
-    inside = teacher_inside(teacher, z, box, beta)
-    near = near_surface_points(teacher, z, box, inside, near_surface, beta, generator)
-    return _occupancy_at(model, teacher, z, trigrid, torch.cat([box, on_rays, near], dim=1), beta)
+    return _occupancy_at(model, teacher, z, trigrid, box, beta, near_surface, generator, extra=on_rays)
 
 
 WARMUP_EIKONAL_POINTS = 4096
@@ -313,6 +314,8 @@ class Trainer:
         require(64 <= cfg.teacher_resolution <= 1024, f"teacher resolution {cfg.teacher_resolution} is out of range [64, 1024]")
         require(cfg.checkpoint_every >= 1, "checkpoint_every must be at least 1")
         require(cfg.steps_per_latent >= 1, f"steps_per_latent {cfg.steps_per_latent} must be at least 1")
+        require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
+                f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
         self.cfg = cfg
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
