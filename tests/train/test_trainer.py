@@ -201,3 +201,42 @@ def test_a_latent_without_a_crossing_keeps_uniform_points_even_beyond_its_count(
     pts = near_surface_points(teacher, z, box, teacher_inside(teacher, z, box, 0.01), 300, 0.01, g)
     assert pts.shape == (1, 300, 3)
     assert torch.equal(pts[0], box[0, torch.arange(300) % 100])  # the box points, repeated
+
+
+def test_lr_end_falls_by_a_half_cosine_within_each_phase():
+    from panohair.train.trainer import phase_learning_rate
+
+    cfg = TrainConfig(lr=1e-3, lr_end=1e-4, warmup_steps=5, steps=15)
+    lrs = [phase_learning_rate(t, cfg) for t in range(15)]
+    assert lrs[0] == pytest.approx(1e-3) and lrs[4] == pytest.approx(1e-4)  # the warm-up [0, 5)
+    assert lrs[2] == pytest.approx(0.5 * (1e-3 + 1e-4))  # its middle step
+    assert lrs[5] == pytest.approx(1e-3) and lrs[14] == pytest.approx(1e-4)  # the distillation [5, 15)
+    assert all(a > b for a, b in zip(lrs[:4], lrs[1:5])) and all(a > b for a, b in zip(lrs[5:14], lrs[6:]))
+    assert phase_learning_rate(20, cfg) == pytest.approx(1e-4)  # past --steps it stays at the end
+    assert {phase_learning_rate(t, replace(cfg, lr_end=None)) for t in range(15)} == {1e-3}
+
+
+def test_lr_end_is_applied_and_resumes_exactly(tmp_path):
+    from panohair.train.trainer import phase_learning_rate
+
+    cfg = dict(warmup_steps=2, steps=4, lr_end=5e-5)
+    straight = Trainer(small(tmp_path / "a", **cfg), teacher=SyntheticTeacher(SMALL_TEACHER))
+    full = straight.run()
+    assert [r["lr"] for r in full] == [phase_learning_rate(t, straight.cfg) for t in range(4)]
+    assert full[1]["lr"] == pytest.approx(5e-5) and full[2]["lr"] == pytest.approx(5e-4)
+    assert straight.optimizer.param_groups[0]["lr"] == pytest.approx(5e-5)
+    Trainer(small(tmp_path / "b", **{**cfg, "steps": 2}), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    rest = Trainer(small(tmp_path / "b", **cfg, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    assert [r["loss"] for r in rest[-2:]] == [r["loss"] for r in full[2:]]  # bitwise
+    constant = Trainer(small(tmp_path / "c", warmup_steps=2, steps=3), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    assert constant[1]["lr"] == 5e-4 and constant[2]["loss"] != full[2]["loss"]  # step 1's update differs
+
+
+@pytest.mark.parametrize("flag,value", [("--lr-end", "-1"), ("--lr", "0")])
+def test_a_learning_rate_that_is_not_positive_is_a_one_line_error(tmp_path, capsys, flag, value):
+    from panohair.cli import main
+
+    assert main(["train", "--out", str(tmp_path), flag, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0] and "positive" in err[0]
+    assert not (tmp_path / "checkpoint.json").exists()

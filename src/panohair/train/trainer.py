@@ -169,6 +169,19 @@ def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, coun
     return surface + noise * found[:, None, None]
 
 
+def phase_learning_rate(step: int, cfg: TrainConfig) -> float:
+    """The learning rate of optimisation step ``step`` (0-based): ``cfg.lr`` throughout, or with
+    ``cfg.lr_end`` a half-cosine from ``lr`` at the first step of the step's phase (the warm-up
+    [0, warmup_steps) or the distillation [warmup_steps, steps)) to ``lr_end`` at its last. A
+    function of the step alone, so a resumed run follows the same schedule."""
+    if cfg.lr_end is None:
+        return cfg.lr
+    start, end = (0, cfg.warmup_steps) if step < cfg.warmup_steps else (cfg.warmup_steps, cfg.steps)
+    span = max(end - start - 1, 1)
+    frac = min(max((step - start) / span, 0.0), 1.0)
+    return cfg.lr_end + (cfg.lr - cfg.lr_end) * 0.5 * (1.0 + math.cos(math.pi * frac))
+
+
 def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float,
                   near_surface: int = 0, generator: torch.Generator | None = None,
                   extra: Tensor | None = None) -> Tensor:
@@ -314,6 +327,9 @@ class Trainer:
         require(64 <= cfg.teacher_resolution <= 1024, f"teacher resolution {cfg.teacher_resolution} is out of range [64, 1024]")
         require(cfg.checkpoint_every >= 1, "checkpoint_every must be at least 1")
         require(cfg.steps_per_latent >= 1, f"steps_per_latent {cfg.steps_per_latent} must be at least 1")
+        require(cfg.lr > 0 and math.isfinite(cfg.lr), f"--lr {cfg.lr} must be a positive number")
+        require(cfg.lr_end is None or (cfg.lr_end > 0 and math.isfinite(cfg.lr_end)),
+                f"--lr-end {cfg.lr_end} must be a positive number")
         require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
         self.cfg = cfg
@@ -469,6 +485,9 @@ class Trainer:
             # student's occupancy IoU from 0.95 to 0.62. A fresh optimiser state starts the
             # distillation at the learning rate's step size.
             self.optimizer.state.clear()
+        lr = phase_learning_rate(self.step, self.cfg)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         loss, terms, info = self.backward(batch_step)
         finite = bool(torch.isfinite(loss)) and all(
             bool(torch.isfinite(p.grad).all()) for p in self.model.parameters() if p.grad is not None)
@@ -477,7 +496,7 @@ class Trainer:
         else:  # one bad batch must not poison the weights; the step counts, the update is skipped
             self.skipped += 1
         self.step += 1
-        row = {"step": self.step, "loss": float(loss) if finite else -1.0, "skipped": self.skipped}
+        row = {"step": self.step, "loss": float(loss) if finite else -1.0, "skipped": self.skipped, "lr": lr}
         if finite:
             row.update({f"loss/{k}": float(v.detach()) for k, v in weighted_terms(terms, self.weights, self.step - 1).items()})
             row.update({f"raw/{k}": float(v.detach()) for k, v in terms.items()})
