@@ -55,3 +55,22 @@ def test_no_hair_gives_an_empty_volume_and_bad_depth_is_refused():
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(InputError, match="depth"):
             hair_volume(_analytic_head(64), _sphere_scalp(), depth=bad)
+
+
+def test_the_distance_lattice_steps_two_voxels_at_512_and_keeps_the_volume(monkeypatch):
+    import panohair.volume.hair_volume as hv
+    from panohair.volume.hair_volume import coarse_stride
+
+    assert coarse_stride(1.5 / 511) == 2 and coarse_stride(1.5 / 255) == 1  # 512³ and 256³ over ±0.75
+    head = _analytic_head(300)  # 2.7 mm voxels: the lattice takes every second one
+    coarse = hair_volume(head, _sphere_scalp())
+    monkeypatch.setattr(hv, "COARSE_SPACING", 1e-6)
+    full = hair_volume(head, _sphere_scalp())
+    assert (coarse.stats["coarse_stride"], full.stats["coarse_stride"]) == (2, 1)
+    ious = []
+    for vol in (coarse, full):
+        occ, truth = vol.occupancy(), _truth(vol)
+        ious.append((occ & truth).sum() / (occ | truth).sum())
+        assert is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
+    assert min(ious) > 0.9 and abs(ious[0] - ious[1]) < 0.005, ious
+    assert coarse.occupancy().sum() == pytest.approx(full.occupancy().sum(), rel=0.01)

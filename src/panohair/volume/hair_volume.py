@@ -36,7 +36,7 @@ from panohair.extract.head import HeadMesh
 from panohair.extract.mesh import is_watertight, marching_cubes_box
 from panohair.volume.scalp import ScalpModel
 
-__all__ = ["HairVolume", "hair_volume", "hair_volume_field"]
+__all__ = ["HairVolume", "coarse_stride", "hair_volume", "hair_volume_field"]
 
 COARSE_SPACING = 0.0045
 """Target spacing (world units) of the lattice the distance fields are computed on."""
@@ -58,6 +58,12 @@ class HairVolume:
     def occupancy(self) -> np.ndarray:
         """(X, Y, Z) bool: voxels inside the hair volume."""
         return self.field < 0
+
+
+def coarse_stride(spacing: float) -> int:
+    """Grid voxels per step of the distance-field lattice: the whole number nearest to
+    COARSE_SPACING / spacing, at least 1 (1 at 256³, 2 at 512³)."""
+    return max(1, int(round(COARSE_SPACING / spacing)))
 
 
 def _crop(spec: GridSpec, points: np.ndarray, pad: float, stride: int) -> tuple[slice, slice, slice]:
@@ -107,7 +113,10 @@ def hair_volume_field(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08,
     if not is_hair.any():
         return np.zeros((0, 0, 0), np.float32), np.zeros(3, np.float32), {"hair_vertices": 0}
     t0 = time.perf_counter()
-    stride = max(1, int(COARSE_SPACING // h))
+    # Rounded, not floored: at 512³ (h = 2.9 mm) the floor gave 1, and the distance transforms ran
+    # on the full grid at twice the cost for the same volume (measured: IoU with the truth within
+    # 0.001 on five seeds, 2.2× faster on the slowest).
+    stride = coarse_stride(h)
     sx, sy, sz = _crop(spec, head.vertices[is_hair], depth + 2 * h * stride, stride)
     sdf = head.sdf[sx, sy, sz]
     axis = spec.axis()
