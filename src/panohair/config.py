@@ -88,9 +88,10 @@ class TrainConfig:
     lr_end: float | None = None
     """Learning rate at the end of each phase — the warm-up [0, warmup_steps) and the distillation
     [warmup_steps, steps) — reached from --lr by a half-cosine in the step (None: constant).
-    Measured on the fourth shipped student, geometry-only steps: 800 more at 1e-3 (with 8192
-    near-surface points) left the hair-volume IoU at 0.612, while 600 at 3e-4 then 1000 at 1e-4
-    raised it from 0.649 to 0.692 (256³, seeds 1000–1009) and Chamfer from 0.0057 to 0.0046."""
+    Measured from the fourth shipped student, geometry-only steps, hair-volume IoU at 256³: 800
+    more at 1e-3 (8192 near-surface points) left it unchanged (0.613 → 0.612, seeds 1000–1019);
+    600 at 3e-4 then 1000 at 1e-4 raised it from 0.649 to 0.692 (seeds 1000–1009) and the eval
+    Chamfer from 0.0057 to 0.0046."""
     density_decay_end: int = 20000
     """Step at which the density loss weight δ(t) reaches 0 (paper: 20k)."""
     eikonal: float = 0.01

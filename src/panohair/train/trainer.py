@@ -386,9 +386,8 @@ class Trainer:
             raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
         load_state_strict(self.model, tensors, prefix="student.", source=str(path))
         optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
-        for group in self.optimizer.param_groups:  # --lr of the resumed run wins (same in an exact resume)
-            group["lr"] = self.cfg.lr
         self.step = int(meta["step"])
+        self._set_learning_rate()  # this run's --lr/--lr-end win over the saved ones
         self.history = list(meta.get("history", []))
         self.skipped = int(meta.get("skipped", 0))
 
@@ -476,6 +475,13 @@ class Trainer:
                 dist.all_reduce(p.grad)
                 p.grad /= self.world
 
+    def _set_learning_rate(self) -> float:
+        """Put the current step's :func:`phase_learning_rate` into the optimiser; returns it."""
+        lr = phase_learning_rate(self.step, self.cfg)
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
+
     def train_step(self, batch_step: int | None = None) -> dict[str, float]:
         """One optimisation step; returns the logged scalars."""
         if self.step == self.cfg.warmup_steps > 0 and batch_step is None:
@@ -485,9 +491,7 @@ class Trainer:
             # student's occupancy IoU from 0.95 to 0.62. A fresh optimiser state starts the
             # distillation at the learning rate's step size.
             self.optimizer.state.clear()
-        lr = phase_learning_rate(self.step, self.cfg)
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self._set_learning_rate()
         loss, terms, info = self.backward(batch_step)
         finite = bool(torch.isfinite(loss)) and all(
             bool(torch.isfinite(p.grad).all()) for p in self.model.parameters() if p.grad is not None)
