@@ -16,6 +16,7 @@ from panohair.extract.mesh import (
     marching_cubes,
     signed_volume,
     submesh,
+    unique_integers,
 )
 
 R, BOUND = 64, 0.5
@@ -180,3 +181,17 @@ def test_submesh_of_one_sphere_component(two_spheres):
     assert is_watertight(sf) and is_manifold(sf) and mesh_topology(sf) == (2, 1)
     np.testing.assert_array_equal(sv[sf], v[f[labels == 0]])
     np.testing.assert_array_equal(sv, v[index])
+
+
+@pytest.mark.parametrize("values", [np.array([5, 3, 5, 9, 3, 3, 0], np.int64), np.zeros(0, np.int64),
+                                    np.random.default_rng(1).integers(0, 50, (40, 3))])
+def test_unique_integers_matches_numpy_unique(values):
+    u = unique_integers(values)
+    assert np.array_equal(u, np.unique(values))
+    u2, inv = unique_integers(values, return_inverse=True)
+    assert np.array_equal(u2, np.unique(values))
+    assert inv.shape == (values.size,) and np.array_equal(u2[inv], values.reshape(-1))
+
+
+def test_a_repeated_face_is_not_watertight():
+    assert is_watertight(TETRA) and not is_watertight(np.concatenate([TETRA, TETRA[:1]]))

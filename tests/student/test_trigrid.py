@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from panohair.student.trigrid import backbone_to_trigrid, sample_trigrid
+from panohair.student.trigrid import backbone_to_trigrid, sample_trigrid, sampling_layout
 
 
 def _trilinear_zero_pad(vol: np.ndarray, coord: np.ndarray) -> np.ndarray:
@@ -76,3 +76,24 @@ def test_gradients_reach_points_and_features():
     grid = torch.randn(2, 3, 4, 3, 8, 8, dtype=torch.float64, requires_grad=True)
     pts = (torch.rand(2, 5, 3, dtype=torch.float64) - 0.5).requires_grad_()
     assert torch.autograd.gradcheck(lambda g, p: sample_trigrid(g, p), (grid, pts))
+
+
+def test_sampling_layout_keeps_values_and_gradients_and_puts_channels_innermost():
+    g = torch.Generator().manual_seed(3)
+    tg = torch.randn(2, 3, 5, 3, 9, 7, generator=g)
+    fast = sampling_layout(tg)
+    assert fast.shape == tg.shape and torch.equal(fast, tg)
+    assert fast.stride(2) == 1 and fast.permute(0, 1, 3, 4, 5, 2).is_contiguous()
+    assert sampling_layout(fast) is fast  # already laid out: no copy
+    pts = (torch.rand(2, 50, 3, generator=g) - 0.5) * 1.3
+    a = tg.clone().requires_grad_(True)
+    b = sampling_layout(a)
+    pa, pb = pts.clone().requires_grad_(True), pts.clone().requires_grad_(True)
+    fa, fb = sample_trigrid(a, pa), sample_trigrid(b, pb)
+    assert torch.allclose(fa, fb, atol=1e-6)
+    (ga_t, ga_p) = torch.autograd.grad(fa.square().sum(), (a, pa))
+    a2 = tg.clone().requires_grad_(True)
+    (gb_t, gb_p) = torch.autograd.grad(sample_trigrid(sampling_layout(a2), pb).square().sum(), (a2, pb))
+    assert torch.allclose(ga_t, gb_t, atol=1e-5) and torch.allclose(ga_p, gb_p, atol=1e-4)
+    with pytest.raises(ValueError, match="tri-grid"):
+        sampling_layout(tg[0])

@@ -48,7 +48,7 @@ import torch
 from torch import Tensor
 
 from panohair.errors import InputError
-from panohair.extract.mesh import grid_axis, marching_cubes
+from panohair.extract.mesh import grid_axis, marching_cubes, unique_integers
 
 __all__ = [
     "CountingSDF",
@@ -391,9 +391,9 @@ def sparse_sdf_grid(
                 keys = (base[:, None] + off[None]).reshape(-1)
                 del base
                 if c == 1:  # the last level needs no per-cell view of the nodes
-                    ukeys, inv = np.unique(keys), None
+                    ukeys, inv = unique_integers(keys), None
                 else:
-                    ukeys, inv = np.unique(keys, return_inverse=True)
+                    ukeys, inv = unique_integers(keys, return_inverse=True)
                 del keys
                 ui = np.stack([ukeys // (p * p), (ukeys // p) % p, ukeys % p], -1)
                 known = (ui % s == 0).all(-1)  # on the parent lattice: corners of parent cells
@@ -452,11 +452,11 @@ def mesh_topology(faces: np.ndarray, n_vertices: int | None = None) -> tuple[int
     if len(faces) == 0:
         return 0, 0
     faces = np.asarray(faces, np.int64)
-    used, f = np.unique(faces, return_inverse=True)
+    used, f = unique_integers(faces, return_inverse=True)
     f = f.reshape(-1, 3)
     v = len(used)
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    e = len(np.unique(edges[:, 0] * v + edges[:, 1]))
+    e = len(unique_integers(edges[:, 0] * v + edges[:, 1]))
     adj = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(v, v))
     comps, _ = connected_components(adj, directed=False)
     return int(v - e + len(f)), int(comps)

@@ -81,19 +81,38 @@ def is_watertight(faces: np.ndarray) -> bool:
     consistently oriented, edge-manifold surface)."""
     if len(faces) == 0:
         return False
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    # Each directed edge at most once, and its reverse present.
-    key = directed[:, 0].astype(np.int64) * (faces.max() + 1) + directed[:, 1]
-    rkey = directed[:, 1].astype(np.int64) * (faces.max() + 1) + directed[:, 0]
-    uniq, counts = np.unique(key, return_counts=True)
-    if (counts != 1).any():
+    f = np.asarray(faces, np.int64)
+    n = int(f.max()) + 1
+    start, end = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    # Each directed edge at most once, and the reversed edges the same set: with the keys
+    # distinct, that is the two sorted key arrays being equal (sorting, not np.unique's hashing:
+    # 1.4 → 0.05 s on a 470k-face hair volume).
+    key = np.sort(start * n + end)
+    if (key[1:] == key[:-1]).any():
         return False
-    return bool(np.isin(rkey, uniq, assume_unique=False).all())
+    return bool(np.array_equal(key, np.sort(end * n + start)))
 
 
 # ------------------------------------------------------------------------------------------------
 # Topology: edges, manifoldness, components, submeshes
 # ------------------------------------------------------------------------------------------------
+
+
+def unique_integers(values: np.ndarray, return_inverse: bool = False):
+    """Sorted distinct values of an integer array (flattened), and with ``return_inverse`` the
+    index of each input element among them — ``np.unique``'s results, by sorting: numpy 2's
+    hash-based ``np.unique`` took 0.6 s on the node keys of a 512³ refinement level (4 s on
+    4·10⁶ random keys), a sort well under 0.1 s."""
+    a = np.asarray(values).reshape(-1)
+    if not return_inverse:
+        s = np.sort(a)
+        return s[np.concatenate(([True], s[1:] != s[:-1]))] if len(s) else s
+    order = np.argsort(a, kind="stable")
+    s = a[order]
+    first = np.concatenate(([True], s[1:] != s[:-1])) if len(s) else np.zeros(0, bool)
+    inverse = np.empty(len(a), np.int64)
+    inverse[order] = np.cumsum(first) - 1
+    return s[first], inverse
 
 
 def check_faces(faces: np.ndarray, n_vertices: int | None = None) -> tuple[np.ndarray, int]:
@@ -212,7 +231,7 @@ def is_manifold(faces: np.ndarray, n_vertices: int | None = None) -> bool:
     b = np.concatenate([np.where(aligned, h2, nxt2), np.where(aligned, nxt2, h2)])
     graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(3 * len(f), 3 * len(f)))
     n_fans, _ = _graph_components(graph, directed=False)
-    return int(n_fans) == len(np.unique(f))
+    return int(n_fans) == len(unique_integers(f))
 
 
 def connected_components(faces: np.ndarray, n_vertices: int | None = None) -> np.ndarray:
@@ -266,6 +285,6 @@ def submesh(vertices: np.ndarray, faces: np.ndarray, face_mask: np.ndarray) -> t
     if mask.shape != (len(f),) or mask.dtype != bool:
         raise InputError(f"face_mask must be ({len(f)},) bool, got shape {mask.shape} dtype {mask.dtype}")
     kept = f[mask]
-    vertex_index, new_faces = np.unique(kept, return_inverse=True)
+    vertex_index, new_faces = unique_integers(kept, return_inverse=True)
     return (np.asarray(vertices)[vertex_index], new_faces.reshape(-1, 3).astype(np.int64),
             vertex_index.astype(np.int64))

@@ -37,6 +37,21 @@ def backbone_to_trigrid(image: Tensor, channels: int = 32, depth: int = 3) -> Te
     return image.view(n, 3, channels, depth, h, w)
 
 
+def sampling_layout(trigrid: Tensor) -> Tensor:
+    """The same tri-grid (N, 3, C, D, H, W), stored with the channels innermost.
+
+    Values, shape and autograd are unchanged; only the strides differ (a copy, unless the tensor
+    is already laid out so). ``grid_sample`` then reads a point's C features from adjacent memory
+    instead of C planes apart: 1.7x faster sampling on CPU (``benchmarks/trigrid_sampling.py``).
+    Teachers return their tri-grids in this layout; :func:`sample_trigrid` takes either.
+    """
+    if trigrid.ndim != 6:
+        raise ValueError(f"a tri-grid is (N, 3, C, D, H, W), got {tuple(trigrid.shape)}")
+    if trigrid.stride(2) == 1 and trigrid.permute(0, 1, 3, 4, 5, 2).is_contiguous():
+        return trigrid
+    return trigrid.permute(0, 1, 3, 4, 5, 2).contiguous().permute(0, 1, 5, 2, 3, 4)
+
+
 def plane_coordinates(points: Tensor, box_warp: float = 1.0) -> Tensor:
     """grid_sample coordinates of world points for each plane.
 
@@ -50,8 +65,8 @@ def plane_coordinates(points: Tensor, box_warp: float = 1.0) -> Tensor:
 def sample_trigrid(trigrid: Tensor, points: Tensor, box_warp: float = 1.0) -> Tensor:
     """Mean tri-grid feature at world points.
 
-    trigrid: (N, 3, C, D, H, W); points: (N, M, 3) world coordinates.
-    Returns (N, M, C): the average over the three planes of trilinear samples (zero outside).
+    trigrid: (N, 3, C, D, H, W), any memory layout (:func:`sampling_layout`'s is the fast one);
+    points: (N, M, 3) world coordinates. Returns (N, M, C): the average over the three planes of trilinear samples (zero outside).
     Differentiable with respect to both the tri-grid and the points.
     """
     n, planes, c, d, h, w = trigrid.shape

@@ -37,6 +37,7 @@ from panohair.geometry.cameras import frontal_camera
 from panohair.supervision.gabor import orientation_map
 from panohair.supervision.masks import HairSegmenter, check_masks
 from panohair.teachers.base import TeacherRender
+from panohair.student.trigrid import sampling_layout
 from panohair.teachers.panohead.generator import PanoHeadGenerator
 
 __all__ = ["PanoHeadTeacher", "PanoHeadTeacherConfig"]
@@ -161,7 +162,7 @@ class PanoHeadTeacher:
             self._cache.move_to_end(key)
             rows.append(self._cache[key])
         ws = torch.cat([r[0] for r in rows])
-        trigrid = torch.cat([r[1] for r in rows])
+        trigrid = sampling_layout(torch.cat([r[1] for r in rows]))
         bcg = None if rows[0][2] is None else torch.cat([r[2] for r in rows])
         return ws, trigrid, bcg
 

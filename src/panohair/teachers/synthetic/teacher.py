@@ -50,7 +50,7 @@ from panohair.render.rays import camera_rays
 from panohair.render.sdf2dens import sdf_to_density
 from panohair.render.surface import first_sign_change
 from panohair.render.volume import march
-from panohair.student.trigrid import PLANE_AXES
+from panohair.student.trigrid import PLANE_AXES, sampling_layout
 from panohair.supervision.gabor import orientation_map
 from panohair.teachers.base import TeacherRender
 from panohair.teachers.synthetic.fields import STRIPE_WAVELENGTH, SyntheticHeads
@@ -405,4 +405,4 @@ class SyntheticTeacher:
             flat = feats.reshape(n, 3 * 32 * 3, e, e)
             flat = F.interpolate(flat, size=(cfg.trigrid_resolution,) * 2, mode="bilinear", align_corners=False)
             feats = flat.reshape(n, 3, 32, 3, cfg.trigrid_resolution, cfg.trigrid_resolution)
-        return feats
+        return sampling_layout(feats)
