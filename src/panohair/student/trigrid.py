@@ -42,7 +42,9 @@ def sampling_layout(trigrid: Tensor) -> Tensor:
 
     Values, shape and autograd are unchanged; only the strides differ (a copy, unless the tensor
     is already laid out so). ``grid_sample`` then reads a point's C features from adjacent memory
-    instead of C planes apart: 1.7x faster sampling on CPU (``benchmarks/trigrid_sampling.py``).
+    instead of C planes apart. On CPU (``benchmarks/trigrid_sampling.py``, 2 cores): the forward
+    pass 1.4x faster on lattice points in extraction order, 1.75x on random points; with the
+    backward pass 1.1-1.2x.
     Teachers return their tri-grids in this layout; :func:`sample_trigrid` takes either.
     """
     if trigrid.ndim != 6:
