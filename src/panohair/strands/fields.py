@@ -17,10 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-__all__ = ["GridField", "OrientationField", "orientation_field"]
+__all__ = ["GridField", "OrientationField", "orientation_field", "surface_distance"]
 
 
 @dataclass
@@ -126,3 +127,44 @@ def orientation_field(surface_points: np.ndarray, surface_orientations: np.ndarr
         out[near] = v
     vectors = torch.from_numpy(out.reshape(*dims, 3))
     return OrientationField(vectors, torch.from_numpy(origin.astype(np.float32)), float(spacing))
+
+
+def surface_distance(sdf: np.ndarray, spacing: float) -> np.ndarray:
+    """Unsigned distance (X, Y, Z) float32, in world units, to the zero level set of a sampled
+    field sdf (X, Y, Z) (lattice step ``spacing``).
+
+    Why not |sdf|: a distilled student's "SDF" is not a distance — near its surface |∇s| ranges
+    from 0.6 to 30 (median 2.9, shipped student, seed 1010: the occupancy term steepens it) and
+    the extraction grid only interpolates it away from the surface — so a band "within 2 cm of
+    the outer surface" or a strand keeping its depth under it would follow a warped measure.
+    Here: at the voxels beside a sign change, the first-order distance |s| / |∇s| (central
+    differences, capped at one voxel); elsewhere the distance to the nearest such voxel plus that
+    voxel's own distance (exact for a plane, since the nearest one lies on the same side). No
+    sign change: every value is the lattice's diagonal.
+    """
+    sdf = np.asarray(sdf, np.float32)
+    neg = sdf < 0
+    edge = np.zeros(sdf.shape, bool)
+    for ax in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[ax], hi[ax] = slice(0, -1), slice(1, None)
+        change = neg[tuple(lo)] != neg[tuple(hi)]
+        edge[tuple(lo)] |= change
+        edge[tuple(hi)] |= change
+    if not edge.any():
+        return np.full(sdf.shape, np.float32(spacing * np.linalg.norm(sdf.shape)), np.float32)
+    idx = np.nonzero(edge)
+    grad_sq = np.zeros(len(idx[0]), np.float32)
+    for ax in range(3):
+        up, down = list(idx), list(idx)
+        up[ax] = np.minimum(idx[ax] + 1, sdf.shape[ax] - 1)
+        down[ax] = np.maximum(idx[ax] - 1, 0)
+        grad_sq += ((sdf[tuple(up)] - sdf[tuple(down)]) / ((up[ax] - down[ax]) * spacing)) ** 2
+    own = np.zeros(sdf.shape, np.float32)
+    own[idx] = np.minimum(np.abs(sdf[idx]) / np.maximum(np.sqrt(grad_sq), 1e-6), spacing)
+    dist, nearest = ndimage.distance_transform_edt(~edge, sampling=spacing, return_indices=True)
+    out = dist.astype(np.float32)
+    del dist
+    out += own[nearest[0], nearest[1], nearest[2]]
+    return out

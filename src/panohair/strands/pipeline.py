@@ -2,8 +2,8 @@
 
 Reuses :func:`panohair.extract.pipeline.extract_latent` for the head, hair surface and hair volume,
 then builds the fields strands need from them (the hair volume G_h, the orientation field carried
-from the hair surface, the head SDF for "near the outer surface"), and runs
-:mod:`panohair.strands.roots`, :mod:`panohair.strands.grow`, :mod:`panohair.strands.optimize`.
+from the hair surface, the distance to the head-and-hair surface for "near the outer surface"),
+and runs :mod:`panohair.strands.roots`, :mod:`panohair.strands.grow`, :mod:`panohair.strands.optimize`.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from panohair.extract.pipeline import Extraction
-from panohair.strands.fields import GridField, orientation_field
+from panohair.strands.fields import GridField, orientation_field, surface_distance
 from panohair.strands.grow import grow_strands
 from panohair.strands.optimize import optimize_strands
 from panohair.strands.roots import Roots, sample_roots
@@ -40,13 +40,14 @@ class GrownStrands:
 
 
 def strand_fields(ex: Extraction) -> tuple[GridField, GridField]:
-    """(G_h, head SDF) on the hair volume's crop, as torch grid fields."""
+    """(G_h, the distance to the head-and-hair surface) on the hair volume's crop, as torch grid
+    fields (the distance by :func:`surface_distance`: the student's SDF is not one)."""
     vol = ex.volume
     volume = GridField.from_numpy(vol.field, vol.origin, vol.spacing)
     start = vol.stats["crop_start"]
     shape = vol.field.shape
     crop = tuple(slice(a, a + n) for a, n in zip(start, shape))
-    surface = GridField.from_numpy(np.abs(ex.head.sdf[crop]), vol.origin, vol.spacing)
+    surface = GridField.from_numpy(surface_distance(ex.head.sdf[crop], vol.spacing), vol.origin, vol.spacing)
     return volume, surface
 
 
