@@ -54,6 +54,16 @@ def test_output_ranges_and_shapes():
     assert sum(isinstance(l, torch.nn.Linear) for l in model.mlp) == 3
 
 
+def test_hair_and_orientation_is_the_forward_pass_attributes():
+    torch.manual_seed(0)
+    model = Student(StudentConfig(hidden=32, layers=2))
+    tg, x = _trigrid(scale=5.0), _points(lo=-0.5, hi=0.5)
+    out = model(tg, x)
+    prob, direction = model.hair_and_orientation(tg, x)
+    torch.testing.assert_close(prob, out.hair_prob)
+    torch.testing.assert_close(direction, out.orientation)
+
+
 def test_gradients_reach_trigrid_and_every_parameter():
     torch.manual_seed(0)
     model = Student(StudentConfig(hidden=32))

@@ -57,9 +57,9 @@ def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
     dev = trigrid.device
     hair, orient = [], []
     for part in torch.from_numpy(np.ascontiguousarray(vertices, np.float32)).split(chunk):
-        out = model(trigrid, part.to(dev)[None])
-        hair.append(out.hair_prob[0].cpu())
-        orient.append(out.orientation[0].cpu())
+        prob, direction = model.hair_and_orientation(trigrid, part.to(dev)[None])
+        hair.append(prob[0].cpu())
+        orient.append(direction[0].cpu())
     if not hair:
         return np.zeros(0, np.float32), np.zeros((0, 3), np.float32)
     return torch.cat(hair).numpy(), torch.cat(orient).numpy()

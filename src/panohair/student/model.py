@@ -216,6 +216,12 @@ class Student(nn.Module):
         """Signed distance (N, M) at points (N, M, 3) (only the geometry trunk and the SDF head run)."""
         return self._sdf_from_hidden(self.mlp(self._features(trigrid, points)), points)
 
+    def hair_and_orientation(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
+        """Hair probability (N, M) and unit orientation (N, M, 3) at points (N, M, 3): only the
+        attribute trunk runs (what the labels on an extracted mesh need)."""
+        a = self.mlp_attributes(self._features(trigrid, points))
+        return torch.sigmoid(self.head_hair(a)[..., 0]), F.normalize(self.head_orient(a), dim=-1, eps=1e-12)
+
     def sdf_and_rgb(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""
         h = self.mlp(self._features(trigrid, points))
