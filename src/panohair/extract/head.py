@@ -19,7 +19,7 @@ from panohair.extract.grid import GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_gr
 from panohair.extract.mesh import marching_cubes, marching_cubes_box
 from panohair.student.model import Student
 
-__all__ = ["HeadMesh", "extract_head", "student_sdf_fn", "vertex_attributes"]
+__all__ = ["HeadMesh", "extract_head", "network_chunk", "student_sdf_fn", "vertex_attributes"]
 
 
 @dataclass
@@ -50,11 +50,20 @@ def student_sdf_fn(model: Student, trigrid: Tensor) -> SDFFn:
     return sdf
 
 
+def network_chunk(device: torch.device) -> int:
+    """Points per network call: small on CPU, where the student's (M, 128) activations then stay
+    in cache (the 512³ SDF grid of seed 1027: 3.5 s with 2¹⁸ points a call, 2.5 s with 2¹⁴ on 2
+    cores), large on a GPU, where each call has a launch cost."""
+    return 1 << 14 if torch.device(device).type == "cpu" else 1 << 18
+
+
 @torch.no_grad()
 def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
-                      chunk: int = 1 << 17) -> tuple[np.ndarray, np.ndarray]:
-    """Hair probability (V,) and unit orientation (V, 3) at world vertices (V, 3), chunked."""
+                      chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Hair probability (V,) and unit orientation (V, 3) at world vertices (V, 3), chunked
+    (default :func:`network_chunk`)."""
     dev = trigrid.device
+    chunk = network_chunk(dev) if chunk is None else chunk
     hair, orient = [], []
     for part in torch.from_numpy(np.ascontiguousarray(vertices, np.float32)).split(chunk):
         prob, direction = model.hair_and_orientation(trigrid, part.to(dev)[None])
@@ -86,13 +95,14 @@ def _marching_cubes_cropped(grid: np.ndarray, spec: GridSpec) -> tuple[np.ndarra
 
 
 def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, sparse: bool = True,
-                 chunk: int = 1 << 18, progress=None) -> HeadMesh:
+                 chunk: int | None = None, progress=None) -> HeadMesh:
     """Head mesh of one tri-grid (1, 3, C, D, H, W) on ``spec`` (default 512³ over ±0.75).
 
-    sparse=False runs the dense reference grid. progress: optional callable(done, total) for the
-    grid levels.
+    sparse=False runs the dense reference grid. chunk: points per network call (default
+    :func:`network_chunk`). progress: optional callable(done, total) for the grid levels.
     """
     spec = GridSpec() if spec is None else spec
+    chunk = network_chunk(trigrid.device) if chunk is None else chunk
     fn = student_sdf_fn(model, trigrid)
     t0 = time.perf_counter()
     if sparse:
