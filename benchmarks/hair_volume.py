@@ -11,6 +11,7 @@ watertight and manifold. ``--truth-fields`` replaces the student by the teacher'
 labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
 on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
 student's errors costs the IoU). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
+With the student, the last line also gives |∇s| at its surface vertices (untimed).
 
 Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
 reference path), and the line reports the sparse/dense ratio of seconds and evaluations
@@ -41,6 +42,16 @@ def _truth_occupancy(heads, vol) -> np.ndarray:
             head, hair = heads.sdf_parts(p)
             out[i] = (torch.maximum(hair, -head)[0] < 0).reshape(occ.shape[1:]).numpy()
     return out
+
+
+def _gradient_norms(model, trigrid, vertices: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
+    """|∇s| of the student's SDF at the head mesh's vertices (V,): how far it is from a distance."""
+    out = []
+    for part in torch.from_numpy(vertices).split(chunk):
+        x = part[None].clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(model.sdf(trigrid, x).sum(), x)
+        out.append(g[0].norm(dim=-1))
+    return torch.cat(out).numpy() if out else np.zeros(0, np.float32)
 
 
 def main() -> None:
@@ -76,7 +87,7 @@ def main() -> None:
     seeds = parse_seeds(args.seeds)
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     spec = GridSpec(args.resolution, 0.75)
-    rows = []
+    rows, grads = [], []
     for seed in seeds:
         heads = SyntheticHeads.from_seed(seed)
         t0 = time.perf_counter()
@@ -109,6 +120,7 @@ def main() -> None:
             vol = ex.volume
             evaluations = ex.head.stats["grid_evaluations"]
             timings = {**timings, "total": sum(timings.values())}
+            grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
         occ = vol.occupancy()
         truth = _truth_occupancy(heads, vol) if occ.size else np.zeros(0, bool)
         union = (occ | truth).sum()
@@ -146,6 +158,11 @@ def main() -> None:
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
           f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
+    if grads:
+        g = np.concatenate(grads)
+        q = np.percentile(g, [5, 50, 95])
+        print(f"the student's |∇s| at its surface vertices (a distance would give 1): median {q[1]:.2f}, "
+              f"5-95 % {q[0]:.2f}-{q[2]:.2f}, max {g.max():.1f}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(rows, fh, indent=1)

@@ -10,7 +10,9 @@ scalp) and the true orientation field at their midpoints, the share of strand po
 extracted hair volume (within one voxel) and inside the true one (within 3 mm), the share of
 strands entering the true head by more than 3 mm, and the ratio of each strand's length (past
 the rise) to the true strand traced from the same root (projected onto the true scalp) — the
-share within 20 %.
+share within 20 %. And the orientation field the strands follow (carried from the hair surface
+into the volume), against the truth at 30,000 random points inside both volumes; with a student,
+also its orientation head read at those points directly (the alternative the carrying replaces).
 
 Baseline in the same run: the optimisation stage alone against growth alone (how much of the time
 the NeuralHaircut-style refinement costs), and the angle before/after it.
@@ -35,6 +37,27 @@ def _angles(points: torch.Tensor, rise: torch.Tensor, heads) -> torch.Tensor:
         o = heads.orientation(mid[ok][None])[0]
     cos = F.cosine_similarity(seg[ok], o, dim=-1).abs().clamp(max=1)
     return torch.rad2deg(torch.acos(cos))
+
+
+def _field_angles(ex, volume, heads, model, seed: int, count: int = 30000) -> dict:
+    """Mean angle (degrees) to the true orientation at random points inside both the extracted
+    and the true hair volume: of the orientation field the strands follow (carried from the hair
+    surface), and — with a student — of the student's orientation head read there directly."""
+    from panohair.strands.fields import orientation_field
+
+    field = orientation_field(ex.hair.vertices, ex.hair.orientation, volume)
+    g = torch.Generator().manual_seed(seed)
+    lo, hi = (torch.from_numpy(f(ex.volume.vertices, 0)) for f in (np.min, np.max))
+    p = lo + (hi - lo) * torch.rand(20 * count, 3, generator=g)
+    with torch.no_grad():
+        head, hair = (a[0] for a in heads.sdf_parts(p[None]))
+        p = p[(volume(p) < 0) & (torch.maximum(hair, -head) < 0)][:count]
+        true = heads.orientation(p[None])[0]
+        out = {"field_angle_deg": field(p, true)}
+        if model is not None:
+            out["student_head_angle_deg"] = model.hair_and_orientation(ex.trigrid, p[None])[1][0]
+    cos = {k: F.cosine_similarity(v, true, dim=-1).abs().clamp(max=1) for k, v in out.items()}
+    return {k: round(float(torch.rad2deg(torch.acos(c)).mean()), 2) for k, c in cos.items()}
 
 
 def main() -> None:
@@ -82,6 +105,7 @@ def main() -> None:
         pts, rise = torch.from_numpy(g.points), torch.from_numpy(g.rise)
         ang = _angles(pts, rise, heads)
         volume, _ = strand_fields(ex)
+        fields = _field_angles(ex, volume, heads, None if setup is None else setup.model, seed)
         flat = pts.reshape(-1, 3)
         with torch.no_grad():
             in_extracted = float((volume(flat) < ex.volume.spacing).float().mean())
@@ -103,7 +127,7 @@ def main() -> None:
         ratio = (ours / true_len[0].clamp_min(1e-6)).numpy()
         long_enough = true_len[0].numpy() > 0.02
         row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
-               "angle_median_deg": round(float(ang.median()), 2),
+               "angle_median_deg": round(float(ang.median()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
                "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
@@ -118,9 +142,12 @@ def main() -> None:
     grow_s = np.median([r["seconds"]["fields"] + r["seconds"]["roots"] + r["seconds"]["grow"] for r in rows])
     opt_s = np.median([r["seconds"]["optimize"] for r in rows])
     what = "exact teacher fields" if args.truth_fields else "student"
+    student_head = ("" if args.truth_fields else
+                    f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
-          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean; points inside the extracted "
+          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (the field they follow, inside "
+          f"the volume: {mean('field_angle_deg'):.1f}°{student_head}); points inside the extracted "
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} %; "
           f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "

@@ -133,8 +133,8 @@ def surface_distance(sdf: np.ndarray, spacing: float) -> np.ndarray:
     """Unsigned distance (X, Y, Z) float32, in world units, to the zero level set of a sampled
     field sdf (X, Y, Z) (lattice step ``spacing``).
 
-    Why not |sdf|: a distilled student's "SDF" is not a distance — near its surface |∇s| ranges
-    from 0.6 to 30 (median 2.9, shipped student, seed 1010: the occupancy term steepens it) and
+    Why not |sdf|: a distilled student's "SDF" is not a distance — at its surface |∇s| has median
+    4.0 and 5–95 % range 1.5–18 (shipped student, seeds 1000–1002; the occupancy term steepens it) and
     the extraction grid only interpolates it away from the surface — so a band "within 2 cm of
     the outer surface" or a strand keeping its depth under it would follow a warped measure.
     Here: at the voxels beside a sign change, the first-order distance |s| / |∇s| (central
