@@ -12,7 +12,8 @@ strands entering the true head by more than 3 mm, and the ratio of each strand's
 the rise) to the true strand traced from the same root (projected onto the true scalp) — the
 share within 20 %. And the orientation field the strands follow (carried from the hair surface
 into the volume), against the truth at 30,000 random points inside both volumes; with a student,
-also its orientation head read at those points directly (the alternative the carrying replaces).
+also its orientation head read at those points directly (the alternative the carrying replaces);
+and the strands' segments against that field at their midpoints (how closely growth follows it).
 
 Baseline in the same run: the optimisation stage alone against growth alone (how much of the time
 the NeuralHaircut-style refinement costs), and the angle before/after it.
@@ -28,21 +29,24 @@ import torch
 import torch.nn.functional as F
 
 
-def _angles(points: torch.Tensor, rise: torch.Tensor, heads) -> torch.Tensor:
+def _angles(points: torch.Tensor, rise: torch.Tensor, heads, field=None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Angles (degrees) of the strand segments past the rise to the true orientation at their
+    midpoints, and (with ``field``) to the orientation field the strands were grown along."""
     seg = points[:, 1:] - points[:, :-1]
     mid = 0.5 * (points[:, 1:] + points[:, :-1])
     arclength = torch.cumsum(seg.norm(dim=-1), 1)
     ok = (seg.norm(dim=-1) > 1e-7) & (arclength > rise[:, None] + 1e-4)
     with torch.no_grad():
-        o = heads.orientation(mid[ok][None])[0]
-    cos = F.cosine_similarity(seg[ok], o, dim=-1).abs().clamp(max=1)
-    return torch.rad2deg(torch.acos(cos))
+        targets = [heads.orientation(mid[ok][None])[0]] + ([] if field is None else [field(mid[ok], seg[ok])])
+    out = [torch.rad2deg(torch.acos(F.cosine_similarity(seg[ok], o, dim=-1).abs().clamp(max=1))) for o in targets]
+    return out[0], (out[1] if field is not None else None)
 
 
 def _field_angles(ex, volume, heads, model, seed: int, count: int = 30000) -> dict:
     """Mean angle (degrees) to the true orientation at random points inside both the extracted
     and the true hair volume: of the orientation field the strands follow (carried from the hair
-    surface), and — with a student — of the student's orientation head read there directly."""
+    surface), and — with a student — of the student's orientation head read there directly.
+    Returns (those angles, the field)."""
     from panohair.strands.fields import orientation_field
 
     field = orientation_field(ex.hair.vertices, ex.hair.orientation, volume)
@@ -57,7 +61,7 @@ def _field_angles(ex, volume, heads, model, seed: int, count: int = 30000) -> di
         if model is not None:
             out["student_head_angle_deg"] = model.hair_and_orientation(ex.trigrid, p[None])[1][0]
     cos = {k: F.cosine_similarity(v, true, dim=-1).abs().clamp(max=1) for k, v in out.items()}
-    return {k: round(float(torch.rad2deg(torch.acos(c)).mean()), 2) for k, c in cos.items()}
+    return {k: round(float(torch.rad2deg(torch.acos(c)).mean()), 2) for k, c in cos.items()}, field
 
 
 def main() -> None:
@@ -103,9 +107,10 @@ def main() -> None:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
         pts, rise = torch.from_numpy(g.points), torch.from_numpy(g.rise)
-        ang = _angles(pts, rise, heads)
         volume, _ = strand_fields(ex)
-        fields = _field_angles(ex, volume, heads, None if setup is None else setup.model, seed)
+        fields, field = _field_angles(ex, volume, heads, None if setup is None else setup.model, seed)
+        ang, to_field = _angles(pts, rise, heads, field)
+        fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
         with torch.no_grad():
             in_extracted = float((volume(flat) < ex.volume.spacing).float().mean())
@@ -147,7 +152,8 @@ def main() -> None:
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
           f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (the field they follow, inside "
-          f"the volume: {mean('field_angle_deg'):.1f}°{student_head}); points inside the extracted "
+          f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
+          f"{mean('strands_to_their_field_deg'):.1f}°); points inside the extracted "
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} %; "
           f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
