@@ -42,11 +42,12 @@ def _angles(points: torch.Tensor, rise: torch.Tensor, heads, field=None) -> tupl
     return out[0], (out[1] if field is not None else None)
 
 
-def _field_angles(ex, volume, heads, model, seed: int, count: int = 30000) -> dict:
+def _field_angles(ex, volume, surface, heads, model, seed: int, count: int = 30000) -> tuple[dict, object]:
     """Mean angle (degrees) to the true orientation at random points inside both the extracted
     and the true hair volume: of the orientation field the strands follow (carried from the hair
-    surface), and — with a student — of the student's orientation head read there directly.
-    Returns (those angles, the field)."""
+    surface), also by depth under the outer surface (``surface``: the distance field), and — with
+    a student — of the student's orientation head read there directly. Returns (those angles, the
+    field)."""
     from panohair.strands.fields import orientation_field
 
     field = orientation_field(ex.hair.vertices, ex.hair.orientation, volume)
@@ -60,8 +61,14 @@ def _field_angles(ex, volume, heads, model, seed: int, count: int = 30000) -> di
         out = {"field_angle_deg": field(p, true)}
         if model is not None:
             out["student_head_angle_deg"] = model.hair_and_orientation(ex.trigrid, p[None])[1][0]
-    cos = {k: F.cosine_similarity(v, true, dim=-1).abs().clamp(max=1) for k, v in out.items()}
-    return {k: round(float(torch.rad2deg(torch.acos(c)).mean()), 2) for k, c in cos.items()}, field
+        depth = surface(p)
+    deg = {k: torch.rad2deg(torch.acos(F.cosine_similarity(v, true, dim=-1).abs().clamp(max=1))) for k, v in out.items()}
+    row = {k: round(float(v.mean()), 2) for k, v in deg.items()}
+    bins = {"0-5mm": (0, 0.005), "5-15mm": (0.005, 0.015), "15-30mm": (0.015, 0.03), ">30mm": (0.03, 9.0)}
+    row["field_angle_by_depth_deg"] = {
+        name: round(float(deg["field_angle_deg"][(depth >= a) & (depth < b)].mean()), 2)
+        for name, (a, b) in bins.items() if ((depth >= a) & (depth < b)).any()}
+    return row, field
 
 
 def main() -> None:
@@ -107,8 +114,8 @@ def main() -> None:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
         pts, rise = torch.from_numpy(g.points), torch.from_numpy(g.rise)
-        volume, _ = strand_fields(ex)
-        fields, field = _field_angles(ex, volume, heads, None if setup is None else setup.model, seed)
+        volume, surface = strand_fields(ex)
+        fields, field = _field_angles(ex, volume, surface, heads, None if setup is None else setup.model, seed)
         ang, to_field = _angles(pts, rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
