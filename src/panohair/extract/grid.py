@@ -32,7 +32,8 @@ grid. A steeper field (L > 2·margin) is still refined wherever the coarse corne
 which catches all but features thinner than a coarse cell that no coarse node sees; raise
 ``margin`` for such fields. The shipped student is such a field (its occupancy term steepens it:
 at its surface |∇s| has median 4.0, 95th percentile 18, ``benchmarks/hair_volume.py``); on it
-the sparse and dense grids give the same surface (``benchmarks/extract_grid.py --shapes trained``).
+the sparse and dense grids give the same surface (seeds 1000 and 1004 at 512³,
+``benchmarks/extract_grid.py --shapes trained --seed S``).
 
 The lattices cover indices 0 … P − 1 with P = S·⌈(R − 1)/S⌉ + 1 ≥ R; nodes past R − 1 (at most
 S − 1 layers just outside +bound) are evaluated when a level needs them but never written out.
