@@ -6,7 +6,11 @@ seconds per step, steps per second, the share of a step spent producing the teac
 (tri-grid, renders, Gabor maps) and the ratio. Also the seconds per seed-view of `panohair eval`'s
 student pass.
 
-    .venv/bin/python benchmarks/train_speed.py [--steps 6]
+    .venv/bin/python benchmarks/train_speed.py [--steps 6] [--panohead-layout]
+
+``--panohead-layout`` has the teacher hand out its tri-grids in PanoHead's (C, D, H, W) memory
+layout instead of channels-innermost (:func:`panohair.student.trigrid.sampling_layout`): the
+baseline for what the layout saves the student's part of a step.
 """
 
 from __future__ import annotations
@@ -49,7 +53,12 @@ def time_steps(cfg: TrainConfig, steps: int) -> tuple[Trainer, float, float]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=6, help="counted steps per setting (a multiple of 3)")
+    ap.add_argument("--panohead-layout", action="store_true", help="tri-grids in PanoHead's memory layout (baseline)")
     args = ap.parse_args()
+    if args.panohead_layout:
+        import panohair.teachers.synthetic.teacher as synthetic_teacher
+
+        synthetic_teacher.sampling_layout = lambda trigrid: trigrid.contiguous()
     with tempfile.TemporaryDirectory() as tmp:
         base = TrainConfig(out=Path(tmp), warmup_steps=0)
         per_step = {}
