@@ -76,26 +76,34 @@ def orientation_targets(points: Tensor, orientation: OrientationField, surface_d
 
 
 def optimize_strands(points: Tensor, volume: GridField, orientation: OrientationField,
-                     surface_distance: GridField | None = None, iterations: int = 40, step_share: float = 0.003,
+                     surface_distance: GridField | None = None, iterations: int = 40, step_share: float = 0.01,
                      refresh: int = 10, weights: StrandLossWeights | None = None,
                      progress=None) -> tuple[Tensor, list[dict]]:
     """Optimised strands (R, L, 3) (root points unchanged) and the loss history per iteration.
 
-    Adam's step is ``step_share`` of the mean segment length (points move by about lr per
-    iteration, so the rate must be small against a segment); the field's directions at the
-    segments are re-read every ``refresh`` iterations (they change slowly with the points).
+    Adam moves each point by about ``step_share`` of its own strand's segment length per
+    iteration: the free variables are the displacements in units of that length. (With one rate
+    for all, set from the mean segment, Adam's normalised steps were a large share of a short
+    strand's segments, and the smoothness and length terms — divided by ℓ² — grew every
+    iteration: the total loss rose from 0.07 to 0.54 over 40 iterations on seed 1009.) Shares of
+    0.003, 0.01 and 0.03 gave 31.0°, 30.7° and 30.6° to the true field (``benchmarks/strands.py``,
+    seeds 1000–1004), the loss falling by 10–35 %; 0.03 also took the analytic hair cap's strands
+    from 2.0° to 3.0° off its exact field (``tests/strands/test_grow.py``), so 0.01. The
+    field's directions at the segments are re-read every ``refresh`` iterations (they change
+    slowly with the points).
     """
     w = StrandLossWeights() if weights is None else weights
     with torch.no_grad():
         seg_length = (points[:, 1:] - points[:, :-1]).norm(dim=-1).mean(1)
     root = points[:, :1].detach()
-    free = points[:, 1:].detach().clone().requires_grad_(True)
-    lr = step_share * float(seg_length.mean().clamp_min(1e-6))
-    opt = torch.optim.Adam([free], lr=lr)
+    start = points[:, 1:].detach()
+    unit = seg_length.clamp_min(1e-6)[:, None, None]
+    shift = torch.zeros_like(start, requires_grad=True)
+    opt = torch.optim.Adam([shift], lr=step_share)
     history = []
     targets = near = None
     for it in range(iterations):
-        pts = torch.cat([root, free], 1)
+        pts = torch.cat([root, start + unit * shift], 1)
         if it % max(refresh, 1) == 0:
             targets, near = orientation_targets(pts.detach(), orientation, surface_distance, w)
         terms = strand_losses(pts, seg_length, volume, targets, near, w)
@@ -106,4 +114,4 @@ def optimize_strands(points: Tensor, volume: GridField, orientation: Orientation
         history.append({k: float(v.detach()) for k, v in terms.items()} | {"loss": float(loss.detach())})
         if progress is not None:
             progress(it + 1, iterations)
-    return torch.cat([root, free.detach()], 1), history
+    return torch.cat([root, (start + unit * shift).detach()], 1), history
