@@ -14,6 +14,7 @@ from _panohead_helpers import (
 
 from panohair.errors import InputError
 from panohair.geometry.cameras import camera_vector, frontal_camera, yaw_pitch_pose
+from panohair.student.trigrid import sampling_layout
 from panohair.supervision.masks import HairSegmenter
 from panohair.teachers.base import Teacher, TeacherRender
 from panohair.teachers.panohead.convert import convert_checkpoint
@@ -68,6 +69,10 @@ def test_trigrid_is_the_generators_at_frontal_conditioning(teacher, checkpoint):
         ws = g.mapping(z[:1], frontal_camera(1), 0.7, 14)
         assert torch.equal(tg[:1], g.trigrid(ws, "const"))
     assert torch.equal(teacher.trigrid(z), tg)  # cached and deterministic
+    # handed out channels-innermost (student/trigrid.sampling_layout), converted once when cached
+    one = teacher.trigrid(z[:1])
+    assert sampling_layout(tg) is tg and sampling_layout(one) is one
+    assert teacher.trigrid(z[:1]).data_ptr() == one.data_ptr()
 
 
 def test_density_is_softplus_of_raw_sigma_without_crop(teacher):

@@ -34,10 +34,10 @@ from torch import Tensor
 
 from panohair.errors import InputError
 from panohair.geometry.cameras import frontal_camera
+from panohair.student.trigrid import sampling_layout
 from panohair.supervision.gabor import orientation_map
 from panohair.supervision.masks import HairSegmenter, check_masks
 from panohair.teachers.base import TeacherRender
-from panohair.student.trigrid import sampling_layout
 from panohair.teachers.panohead.generator import PanoHeadGenerator
 
 __all__ = ["PanoHeadTeacher", "PanoHeadTeacherConfig"]
@@ -154,7 +154,8 @@ class PanoHeadTeacher:
             if key not in self._cache:
                 ws = self.ws(zi[None])
                 rng = self._rng()
-                trigrid = g.trigrid(ws, self.config.noise_mode, rng)
+                # stored in the sampling layout once, not converted on every query
+                trigrid = sampling_layout(g.trigrid(ws, self.config.noise_mode, rng))
                 bcg = g.background(ws, self.config.noise_mode, rng)
                 self._cache[key] = (ws, trigrid, bcg)
                 if len(self._cache) > max(1, self.config.cache_size):
@@ -162,7 +163,7 @@ class PanoHeadTeacher:
             self._cache.move_to_end(key)
             rows.append(self._cache[key])
         ws = torch.cat([r[0] for r in rows])
-        trigrid = sampling_layout(torch.cat([r[1] for r in rows]))
+        trigrid = rows[0][1] if len(rows) == 1 else sampling_layout(torch.cat([r[1] for r in rows]))
         bcg = None if rows[0][2] is None else torch.cat([r[2] for r in rows])
         return ws, trigrid, bcg
 
