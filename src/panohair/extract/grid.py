@@ -26,9 +26,9 @@ nearest corner c* is within half a diagonal of p, so for an SDF with Lipschitz c
 |s(c*)| ≤ L · diag / 2. Hence the rule never misses a surface crossing a cell when
 L ≤ 2 · margin (default margin = 1: any SDF with |∇s| ≤ 2, which covers true distance fields,
 smooth-min unions and students held near |∇s| = 1 by an eikonal loss, with a factor 2 to
-spare). Under it, every fine cell that the surface crosses has all 8 corners evaluated exactly and every other fine
-voxel keeps the sign of the true SDF, so marching cubes gives the same triangles as on the dense
-grid. A steeper field (L > 2·margin) is still refined wherever the coarse corners change sign,
+spare). Under it, every fine cell that the surface crosses has all 8 corners evaluated exactly
+and every other fine voxel keeps the sign of the true SDF, so marching cubes gives the same
+triangles as on the dense grid. A steeper field (L > 2·margin) is still refined wherever the coarse corners change sign,
 which catches all but features thinner than a coarse cell that no coarse node sees; raise
 ``margin`` for such fields. The shipped student is such a field (its occupancy term steepens it:
 at its surface |∇s| has median 4.0, 95th percentile 18, ``benchmarks/hair_volume.py``); on it

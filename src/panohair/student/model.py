@@ -192,6 +192,11 @@ class Student(nn.Module):
         c0 = self.sphere_centre.to(dtype=points.dtype, device=points.device)
         return torch.linalg.vector_norm(points - c0, dim=-1) - self.config.sphere_radius
 
+    def _attributes(self, f: Tensor) -> tuple[Tensor, Tensor]:
+        """Hair logit (N, M) and unit orientation (N, M, 3) from features f (N, M, C)."""
+        a = self.mlp_attributes(f)
+        return self.head_hair(a)[..., 0], F.normalize(self.head_orient(a), dim=-1, eps=1e-12)
+
     def _sdf_from_hidden(self, h: Tensor, points: Tensor) -> Tensor:
         return self._sphere(points) + self.head_sdf(h)[..., 0]
 
@@ -204,12 +209,13 @@ class Student(nn.Module):
         parameters.
         """
         f = self._features(trigrid, points)
-        h, a = self.mlp(f), self.mlp_attributes(f)
+        h = self.mlp(f)
+        hair_logit, orientation = self._attributes(f)
         return StudentOutput(
             sdf=self._sdf_from_hidden(h, points),
             rgb=torch.sigmoid(self.head_rgb(h)),
-            hair_logit=self.head_hair(a)[..., 0],
-            orientation=F.normalize(self.head_orient(a), dim=-1, eps=1e-12),
+            hair_logit=hair_logit,
+            orientation=orientation,
         )
 
     def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
@@ -219,8 +225,8 @@ class Student(nn.Module):
     def hair_and_orientation(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """Hair probability (N, M) and unit orientation (N, M, 3) at points (N, M, 3): only the
         attribute trunk runs (what the labels on an extracted mesh need)."""
-        a = self.mlp_attributes(self._features(trigrid, points))
-        return torch.sigmoid(self.head_hair(a)[..., 0]), F.normalize(self.head_orient(a), dim=-1, eps=1e-12)
+        logit, orientation = self._attributes(self._features(trigrid, points))
+        return torch.sigmoid(logit), orientation
 
     def sdf_and_rgb(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""

@@ -44,8 +44,8 @@ def sampling_layout(trigrid: Tensor) -> Tensor:
     is already laid out so). ``grid_sample`` then reads a point's C features from adjacent memory
     instead of C planes apart. On CPU (``benchmarks/trigrid_sampling.py``, 2 cores): the forward
     pass 1.4x faster on lattice points in extraction order, 1.75x on random points; with the
-    backward pass 1.1-1.2x.
-    Teachers return their tri-grids in this layout; :func:`sample_trigrid` takes either.
+    backward pass 1.1-1.2x. Teachers return their tri-grids in this layout; :func:`sample_trigrid`
+    takes either.
     """
     if trigrid.ndim != 6:
         raise ValueError(f"a tri-grid is (N, 3, C, D, H, W), got {tuple(trigrid.shape)}")
@@ -68,8 +68,9 @@ def sample_trigrid(trigrid: Tensor, points: Tensor, box_warp: float = 1.0) -> Te
     """Mean tri-grid feature at world points.
 
     trigrid: (N, 3, C, D, H, W), any memory layout (:func:`sampling_layout`'s is the fast one);
-    points: (N, M, 3) world coordinates. Returns (N, M, C): the average over the three planes of trilinear samples (zero outside).
-    Differentiable with respect to both the tri-grid and the points.
+    points: (N, M, 3) world coordinates. Returns (N, M, C): the average over the three planes of
+    trilinear samples (zero outside). Differentiable with respect to both the tri-grid and the
+    points.
     """
     n, planes, c, d, h, w = trigrid.shape
     if planes != 3:
