@@ -117,6 +117,11 @@ class TrainConfig:
     """Steps between TensorBoard image grids."""
     resume: bool = False
     """Continue from the latest checkpoint in --out (exactly: weights, optimiser, RNG, step)."""
+    init: Path | None = None
+    """Start from this student checkpoint's weights (exported, e.g. the shipped
+    src/panohair/assets/student, or a training checkpoint) instead of the geometric
+    initialisation: a fine-tune, at step 0 with a fresh optimiser. With --resume the run folder's
+    checkpoint wins."""
     seed: int = 0
     """Seed of latents, views and ray jitter."""
     teacher: str = "synthetic"

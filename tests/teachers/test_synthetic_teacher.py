@@ -90,13 +90,15 @@ def test_trigrid_layout_and_exact_channels(teacher):
     tg = teacher.trigrid(z)
     res = teacher.config.trigrid_resolution
     assert tg.shape == (1, 3, 32, 3, res, res)
-    # Position channels: x on plane 2, y on plane 1, z on plane 0, exact for |w| ≤ 1/3 away from
-    # the in-plane border; sampled and averaged they give position / 3.
-    pts = (torch.rand(1, 500, 3, generator=torch.Generator().manual_seed(0)) - 0.5) * 0.6
+    # Position channels: exact for |x|, |z| ≤ 1/3 and every y in the box (to within a texel of its
+    # border), also |y| > 1/3, where a channel on y's depth axis folds back; sampled and averaged
+    # they give position / 3.
+    pts = (torch.rand(1, 500, 3, generator=torch.Generator().manual_seed(0)) - 0.5) * torch.tensor([0.66, 0.98, 0.66])
     f = sample_trigrid(tg, pts)
     torch.testing.assert_close(3 * f[0, :, 24:27], pts[0], atol=1e-5, rtol=0)
-    # Appearance channels are constant inside the box.
-    assert (3 * f[0, :, 27:30] / 3 - f[0, :1, 27:30]).abs().max() < 1e-5
+    # Appearance channels (on all three planes) are constant where every depth is within 1/3.
+    inner = (pts[0].abs() <= 1 / 3).all(-1)
+    assert inner.sum() > 100 and (f[0, inner, 27:30] - f[0, inner][:1, 27:30]).abs().max() < 1e-5
     # Each plane's distance channel d = n_w (w - w_hit) vanishes at its own hit: the decoded
     # minimum over the six candidates is close to the exact SDF on the surface.
     r = teacher.render(z, frontal_camera(), 64, gabor=False)

@@ -67,6 +67,23 @@ def test_export_student_keeps_the_weights_and_drops_the_optimiser(tmp_path):
         export_student(path, tmp_path / "again")
 
 
+def test_init_starts_a_fresh_run_from_an_exported_students_weights(tmp_path):
+    from panohair.train.trainer import export_student
+
+    Trainer(small(tmp_path / "run", steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    student = export_student(tmp_path / "run" / "checkpoint", tmp_path / "student")
+    source = Trainer(small(tmp_path / "run", steps=2, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER)).model.state_dict()
+    tuned = Trainer(small(tmp_path / "tune", init=student, seed=7), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert tuned.step == 0 and tuned.history == []
+    for k, v in source.items():
+        assert torch.equal(tuned.model.state_dict()[k], v), k  # not the seed-7 initialisation
+    tuned.run()
+    again = Trainer(small(tmp_path / "tune", init=student, seed=7, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert again.step == 4  # --resume wins over --init
+    with pytest.raises(InputError, match="student configuration differs"):
+        Trainer(small(tmp_path / "other", init=student, hidden=16), teacher=SyntheticTeacher(SMALL_TEACHER))
+
+
 def test_warmup_steps_train_the_geometry_alone_and_resume_across_the_boundary(tmp_path):
     """Warm-up steps log only the occupancy term and move only the geometry trunk; a run resumed
     inside the warm-up ends bit-equal to an uninterrupted one that crosses into distillation."""

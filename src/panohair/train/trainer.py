@@ -360,6 +360,8 @@ class Trainer:
         """Steps whose loss or gradients were not finite (their update is skipped)."""
         if cfg.resume:
             self.load(self.out / CHECKPOINT_NAME)
+        elif cfg.init is not None:
+            self.init_weights(Path(cfg.init))
 
     # ---------------------------------------------------------------- checkpoints
     def state(self) -> tuple[dict[str, Tensor], dict]:
@@ -376,6 +378,15 @@ class Trainer:
         if self.rank == 0:
             tensors, meta = self.state()
             save_checkpoint(self.out / CHECKPOINT_NAME, tensors, meta)
+
+    def init_weights(self, path: Path) -> None:
+        """The student's weights from a student checkpoint (``--init``); nothing else is taken."""
+        tensors, meta = load_checkpoint(path, device=self.device)
+        if "student" not in meta:
+            raise InputError(f"{path} holds no student configuration")
+        if Student.from_config_dict(meta["student"]).config_dict() != self.model.config_dict():
+            raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
+        load_state_strict(self.model, tensors, prefix="student.", source=str(path))
 
     def load(self, path: Path) -> None:
         tensors, meta = load_checkpoint(path, device=self.device)

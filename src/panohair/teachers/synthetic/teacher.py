@@ -25,7 +25,7 @@ the +w side. A hit at depth w_h with outward normal n carries four channels:
 
 Two hits × four channels × three planes fill channels 0–23, each plane its own block (the planes
 are averaged, so blocks must not overlap; the decoder sees every block scaled by ⅓). Channels
-24–26 hold the position (x on plane 2, y on plane 1, z on plane 0: affine in depth, exact), 27–29
+24–26 hold the position (x in-plane on plane 0, y and z on plane 2: exact for |x|, |z| ≤ ⅓), 27–29
 the appearance (melanin, red, skin tone; constant), 30–31 are zero. A line that misses the head
 stores d = +0.1 (outside everywhere) and zeros, one that starts inside (the neck, which leaves the
 box) d = −0.1. So the student's MLP must do real work — choose, among six
@@ -33,7 +33,10 @@ candidate tangent-plane distances, the hit that governs the point, and blend lab
 orientations accordingly — as it must decode PanoHead's features, while everything it needs is
 local in the features, as in PanoHead. Limits: points whose nearest surface is hidden from all six
 axis directions (the inner side of a curtain of long hair) are encoded only approximately, and the
-depth encoding is exact only for |w| ≤ ⅓ (the heads are built to fit; the neck goes lower).
+hit distances are exact only for |w| ≤ ⅓ on their plane's depth axis (beyond, the zero padding
+folds them back to 0 at |w| = ⅔): the top of the head fits, while the neck and long hair below
+y = −⅓ are placed exactly only by the x- and z-lines; the position channels are exact down
+there too (POSITION_PLANES).
 """
 
 from __future__ import annotations
@@ -64,6 +67,11 @@ LIGHTS = ((0.25, 0.5, 0.83), (-0.3, 0.45, -0.84))
 AMBIENT = 0.45
 BACKGROUND = 0.82
 MISS_DISTANCE = 0.1
+POSITION_PLANES = ((0, 0, 0), (2, 0, 1), (2, 1, 2))
+"""(plane, in-plane coordinate 0 = u / 1 = v, world axis) of the position channels 24 + axis:
+x as plane 0's u, y and z as plane 2's u and v (PLANE_AXES). Every channel, a constant too, is
+exact only for |w| ≤ 1/3 on its plane's depth axis, so these planes' depths are z and x, which the
+heads keep within 1/3, and never y, which long hair and the neck leave."""
 
 
 @dataclass(frozen=True)
@@ -395,9 +403,12 @@ class SyntheticTeacher:
                 block = torch.stack([d, lab[..., None].expand_as(d), o[..., au, None].expand_as(d),
                                      o[..., av, None].expand_as(d)], dim=1)  # (N, 4, e², 3)
                 feats[:, p, base: base + 4] = block.reshape(n, 4, e, e, 3).permute(0, 1, 4, 2, 3)
-        # Position: world axis a on the plane whose depth axis is a (exact: affine in depth).
-        for p, (_, _, aw) in enumerate(PLANE_AXES):
-            feats[:, p, 24 + aw] = depth[:, None, None]
+        # Position: each world axis in-plane on a plane whose depth is x or z (POSITION_PLANES).
+        # On y's own depth axis (the earlier encoding) y folded back beyond |y| = 1/3 and read
+        # −0.5 as −0.17, so the student could not cancel its sphere term below the chin (the
+        # neck and long hair ended at y ≈ −0.43).
+        for p, au, a in POSITION_PLANES:
+            feats[:, p, 24 + a] = (uu if au == 0 else vv)[None, None].expand(n, 3, e, e)
         params = heads.params
         appearance = torch.stack([params.melanin, params.red, params.skin_tone], -1).to(self.device)
         feats[:, :, 27:30] = appearance[:, None, :, None, None, None]
