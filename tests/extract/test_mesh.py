@@ -14,6 +14,7 @@ from panohair.extract.mesh import (
     is_manifold,
     is_watertight,
     marching_cubes,
+    marching_cubes_box,
     signed_volume,
     submesh,
     unique_integers,
@@ -195,3 +196,19 @@ def test_unique_integers_matches_numpy_unique(values):
 
 def test_a_repeated_face_is_not_watertight():
     assert is_watertight(TETRA) and not is_watertight(np.concatenate([TETRA, TETRA[:1]]))
+
+
+def test_marching_cubes_repairs_the_non_manifold_edge_of_two_ambiguous_cubes():
+    # Two cubes sharing an ambiguous face (the samples of seed 1091's hair volume at 256³, ×10⁵):
+    # skimage's Lewiner marching cubes lets four faces meet on one edge there.
+    from skimage.measure import marching_cubes as skimage_marching_cubes
+
+    block = np.array([[[-525, -458, -405], [1062, 343, 20]], [[33, 102, 156], [-145, -77, -23]]], np.float32)
+    v, f, _, _ = skimage_marching_cubes(block, level=0.0, gradient_direction="ascent")
+    assert edge_face_counts(f.astype(np.int64), len(v))[1].max() == 4
+    for close in (False, True):
+        verts, faces = marching_cubes_box(block, np.zeros(3), 1.0, close=close)
+        assert is_manifold(faces, len(verts)) and edge_face_counts(faces, len(verts))[1].max() == 2
+        assert is_watertight(faces) == close
+        # The repair mirrors one sample across the level: the surface stays inside the block.
+        assert len(faces) > 0 and (verts >= -1).all() and (verts <= np.array(block.shape)).all()

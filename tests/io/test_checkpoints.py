@@ -255,6 +255,13 @@ def saved(tmp_path):
     return st, st.with_suffix(".json")
 
 
+@pytest.mark.parametrize("path", ["", ".", "/"])
+def test_a_path_without_a_file_name_is_a_one_line_error(path):
+    with pytest.raises(InputError) as ei:
+        load_checkpoint(path)
+    _one_line_error(ei, "names no file")
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(InputError) as ei:
         load_checkpoint(tmp_path / "absent")

@@ -61,12 +61,54 @@ def marching_cubes_box(field: np.ndarray, origin, spacing: float, level: float =
         offset = offset - spacing
     if not (vol.min() < level < vol.max()):
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64)
-    verts, faces, _, _ = _skimage_marching_cubes(vol, level=level, spacing=(spacing,) * 3,
-                                                 gradient_direction="ascent")
-    verts = (verts + offset).astype(np.float32)
+    verts, faces = _manifold_marching_cubes(vol, level)
+    verts = (verts * spacing + offset).astype(np.float32)
     faces = faces.astype(np.int64)
     if signed_volume(verts, faces) < 0:  # make the winding outward whatever skimage chose
         faces = faces[:, ::-1].copy()
+    return verts, faces
+
+
+MANIFOLD_REPAIRS = 8
+"""Rounds of :func:`_manifold_marching_cubes`' repair before it gives up (one is the rule)."""
+
+
+def _overused_edges(faces: np.ndarray, n: int) -> np.ndarray:
+    """(K, 2) the undirected edges held by more than two faces, by one sort of the edge keys
+    (0.05 s for 500k faces, against 0.5 s for the full edge table)."""
+    start, end = faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)
+    key = np.sort(np.minimum(start, end) * n + np.maximum(start, end))
+    over = unique_integers(key[2:][key[2:] == key[:-2]])
+    return np.stack([over // n, over % n], axis=1)
+
+
+def _manifold_marching_cubes(vol: np.ndarray, level: float) -> tuple[np.ndarray, np.ndarray]:
+    """skimage's (Lewiner) marching cubes on vol (X, Y, Z), vertices in index units, with its
+    rare non-manifold edges repaired.
+
+    Two ambiguous cubes that share a face can both emit a triangle edge along the same segment of
+    that face, so that four faces meet there (Nielson's remark on the Lewiner cases; seen on one
+    standard seed's hair volume at 256³). Each such edge is removed by mirroring, across the
+    level, the sample nearest the level among the eight around the edge's midpoint (moving the
+    surface there by less than a voxel), and running marching cubes again; vol is not modified.
+    """
+    work = vol
+    for _ in range(MANIFOLD_REPAIRS + 1):
+        verts, faces, _, _ = _skimage_marching_cubes(work, level=level, gradient_direction="ascent")
+        faces = faces.astype(np.int64)
+        bad = _overused_edges(faces, len(verts))
+        if len(bad) == 0:
+            break
+        if work is vol:
+            work = vol.copy()
+        mid = 0.5 * (verts[bad[:, 0]] + verts[bad[:, 1]])
+        corner = np.floor(mid).astype(np.int64)[:, None, :] + np.indices((2, 2, 2)).reshape(3, -1).T[None]
+        corner = np.minimum(corner, np.array(work.shape) - 1)
+        values = work[corner[..., 0], corner[..., 1], corner[..., 2]]  # (K, 8)
+        pick = corner[np.arange(len(bad)), np.abs(values - level).argmin(1)]
+        pick = np.unique(pick, axis=0)
+        i, j, k = pick.T
+        work[i, j, k] = 2 * level - work[i, j, k]
     return verts, faces
 
 

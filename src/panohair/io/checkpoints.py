@@ -85,6 +85,8 @@ def checkpoint_paths(path: str | os.PathLike) -> tuple[Path, Path]:
     ``run/step100.json``).
     """
     p = Path(path)
+    if not p.name:
+        raise InputError(f"checkpoint path {str(path)!r} names no file")
     if p.suffix == ".json":
         p = p.with_suffix(_SUFFIX)
     elif p.suffix != _SUFFIX:
