@@ -63,7 +63,6 @@ def marching_cubes_box(field: np.ndarray, origin, spacing: float, level: float =
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64)
     verts, faces = _manifold_marching_cubes(vol, level)
     verts = (verts * spacing + offset).astype(np.float32)
-    faces = faces.astype(np.int64)
     if signed_volume(verts, faces) < 0:  # make the winding outward whatever skimage chose
         faces = faces[:, ::-1].copy()
     return verts, faces
@@ -75,7 +74,7 @@ MANIFOLD_REPAIRS = 8
 
 def _overused_edges(faces: np.ndarray, n: int) -> np.ndarray:
     """(K, 2) the undirected edges held by more than two faces, by one sort of the edge keys
-    (0.05 s for 500k faces, against 0.5 s for the full edge table)."""
+    (0.14 s for 500k faces with random indices, against 0.5 s for the full edge table)."""
     start, end = faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)
     key = np.sort(np.minimum(start, end) * n + np.maximum(start, end))
     over = unique_integers(key[2:][key[2:] == key[:-2]])

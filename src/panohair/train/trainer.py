@@ -381,12 +381,12 @@ class Trainer:
 
     def init_weights(self, path: Path) -> None:
         """The student's weights from a student checkpoint (``--init``); nothing else is taken."""
-        tensors, meta = load_checkpoint(path, device=self.device)
-        if "student" not in meta:
-            raise InputError(f"{path} holds no student configuration")
-        if Student.from_config_dict(meta["student"]).config_dict() != self.model.config_dict():
+        from panohair.eval.evaluate import load_student
+
+        source, _ = load_student(path, self.device)
+        if source.config_dict() != self.model.config_dict():
             raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
-        load_state_strict(self.model, tensors, prefix="student.", source=str(path))
+        self.model.load_state_dict(source.state_dict())
 
     def load(self, path: Path) -> None:
         tensors, meta = load_checkpoint(path, device=self.device)
