@@ -96,9 +96,12 @@ def test_trigrid_layout_and_exact_channels(teacher):
     pts = (torch.rand(1, 500, 3, generator=torch.Generator().manual_seed(0)) - 0.5) * torch.tensor([0.66, 0.98, 0.66])
     f = sample_trigrid(tg, pts)
     torch.testing.assert_close(3 * f[0, :, 24:27], pts[0], atol=1e-5, rtol=0)
-    # Appearance channels (on all three planes) are constant where every depth is within 1/3.
-    inner = (pts[0].abs() <= 1 / 3).all(-1)
-    assert inner.sum() > 100 and (f[0, inner, 27:30] - f[0, inner][:1, 27:30]).abs().max() < 1e-5
+    # Appearance channels: the head's melanin, red and skin tone (averaged over the planes) at
+    # every point of the same box, the bottom of long hair (|y| > 1/3) included.
+    p = teacher.heads(z).params
+    want = torch.stack([p.melanin, p.red, p.skin_tone], -1)[0].expand(pts.shape[1], 3)
+    torch.testing.assert_close(f[0, :, 27:30], want, atol=1e-5, rtol=0)
+    assert (pts[0, :, 1].abs() > 1 / 3).sum() > 100
     # Each plane's distance channel d = n_w (w - w_hit) vanishes at its own hit: the decoded
     # minimum over the six candidates is close to the exact SDF on the surface.
     r = teacher.render(z, frontal_camera(), 64, gabor=False)
