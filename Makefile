@@ -22,7 +22,8 @@ demo: $(STAMP)
 	$(VENV)/bin/panohair generate --seed 0 --out out/demo
 	@echo "outputs in out/demo: head.ply, hair_surface.ply, hair_volume.ply (PLY), strands.usdc / .hair / .ply,"
 	@echo "previews/*.png and report.json. Blender: File > Import > Universal Scene Description (strands.usdc)"
-	@echo "and File > Import > Stanford PLY with Forward Z, Up Y (meshes; hair and orientation become attributes)."
+	@echo "and File > Import > Stanford PLY with Forward Z, Up Y, Scale 0.45 (meshes, lined up with the strands;"
+	@echo "hair and orientation become attributes)."
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -2,6 +2,7 @@
 user would, report what Blender sees as JSON, and render one PNG.
 
     .venv-blender/bin/python tests/blender/blender_check.py --usd S.usdc --ply M.ply --png out.png --json r.json
+        [--ply-scale 0.45]
 
 Any failure raises, so the process exits non-zero (bpy as a module propagates exceptions; the
 `blender -b --python` binary would need `--python-exit-code 1` for that).
@@ -25,6 +26,8 @@ def main() -> None:
     ap.add_argument("--ply", required=True)
     ap.add_argument("--png", required=True)
     ap.add_argument("--json", required=True)
+    ap.add_argument("--ply-scale", type=float, default=1.0,
+                    help="PLY import Scale (the README's recipe: 0.45, the strands' metersPerUnit)")
     args = ap.parse_args()
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -54,13 +57,18 @@ def main() -> None:
                         "unit_scale": bpy.context.scene.unit_settings.scale_length}
 
     before = _objects_before()
-    bpy.ops.wm.ply_import(filepath=args.ply)
+    # The README's recipe: Forward Axis Z, Up Axis Y, Scale = metersPerUnit of the strands.
+    bpy.ops.wm.ply_import(filepath=args.ply, forward_axis="Z", up_axis="Y", global_scale=args.ply_scale)
     meshes = [o for o in bpy.data.objects if o not in before and o.type == "MESH"]
     if not meshes:
         raise RuntimeError("PLY import made no mesh")
     mesh = meshes[0]
+    co = np.zeros(len(mesh.data.vertices) * 3, np.float32)
+    mesh.data.vertices.foreach_get("co", co)
+    mw = np.array(mesh.matrix_world)
+    co = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
     report["mesh"] = {"vertices": len(mesh.data.vertices), "faces": len(mesh.data.polygons),
-                      "attributes": sorted(a.name for a in mesh.data.attributes)}
+                      "attributes": sorted(a.name for a in mesh.data.attributes), "points": co.tolist()}
 
     # One render: workbench (no GPU needed), camera looking at everything imported.
     scene = bpy.context.scene
@@ -70,7 +78,7 @@ def main() -> None:
     cam_data = bpy.data.cameras.new("cam")
     cam = bpy.data.objects.new("cam", cam_data)
     scene.collection.objects.link(cam)
-    pts = np.concatenate([pos, np.array([mesh.matrix_world @ v.co for v in mesh.data.vertices])])
+    pts = np.concatenate([pos, co])
     centre = pts.mean(0)
     extent = float(np.linalg.norm(pts.max(0) - pts.min(0)))
     cam.location = (centre[0], centre[1] - 2.0 * extent, centre[2] + 0.2 * extent)

@@ -52,7 +52,8 @@ def imported(tmp_path_factory):
     ply = write_ply(tmp / "head.ply", v, f, {"hair": hair, "orientation": orient})
     png, out = tmp / "render.png", tmp / "report.json"
     r = subprocess.run([str(BLENDER_PY), str(CHECK), "--usd", str(usd), "--ply", str(ply), "--png", str(png),
-                        "--json", str(out)], capture_output=True, text=True, timeout=300)
+                        "--json", str(out), "--ply-scale", str(PANOHEAD_METERS_PER_UNIT)],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return {"strands": strands, "report": json.loads(out.read_text()), "png": png, "mesh": (v, f)}
 
@@ -84,6 +85,17 @@ def test_ply_mesh_imports_with_its_vertex_attributes(imported):
     m = imported["report"]["mesh"]
     assert m["vertices"] == len(v) and m["faces"] == len(f)
     assert {"hair", "orientation_0", "orientation_1", "orientation_2"} <= set(m["attributes"])
+
+
+def test_ply_mesh_lines_up_with_the_usd_strands(imported):
+    # The README's recipe (PLY: Forward Axis Z, Up Axis Y, Scale 0.45) puts every mesh vertex
+    # where the USD importer puts a strand point at the same position: head and hair line up.
+    v, _ = imported["mesh"]
+    got = np.asarray(imported["report"]["mesh"]["points"])
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(got).query(_to_blender(v.astype(np.float64)))
+    assert d.max() < 1e-6
 
 
 def test_render_is_not_empty(imported):
