@@ -10,7 +10,10 @@ hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and the
 watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
 labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
 on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
-student's errors costs the IoU). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
+student's errors costs the IoU); ``--scalp truth`` replaces the universal fit's head model by the
+seed's true head and ``--scalp skin-fit`` fits the template to the student's skin vertices per
+head (scale and translation; what the universal fit costs, and what a per-head fit would give;
+their timings include the universal-fit volume computed first). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
 With the student, the last line also gives |∇s| at its surface vertices (untimed).
 
 Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
@@ -54,6 +57,22 @@ def _gradient_norms(model, trigrid, vertices: np.ndarray, chunk: int = 1 << 16) 
     return torch.cat(out).numpy() if out else np.zeros(0, np.float32)
 
 
+def _diagnostic_scalp(kind: str, heads, head):
+    """The procedural scalp model with its head SDF replaced by the true head's ("truth"), or
+    placed by a scale and translation fitted to the student's skin vertices above the neck
+    ("skin-fit", 4000 of them)."""
+    from panohair.volume import scalp as sc
+
+    if kind == "truth":
+        model = sc.procedural_scalp()
+        model.head_sdf = sc._numpy_sdf(lambda x: heads.head_sdf(x[None])[0])
+        return model
+    skin = head.vertices[(head.hair < 0.5) & (head.vertices[:, 1] > -0.2)]
+    pick = np.random.default_rng(0).choice(len(skin), min(4000, len(skin)), replace=False)
+    s, t, _ = sc.fit_similarity(torch.from_numpy(skin[pick]), sc.template_sdf, *sc.UNIVERSAL_FIT)
+    return sc.procedural_scalp((s, t))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1099")
@@ -64,6 +83,8 @@ def main() -> None:
                     help="whose SDF gives the head-and-hair surface")
     ap.add_argument("--labels", choices=("student", "truth"), default="student",
                     help="whose hair labels its vertices get")
+    ap.add_argument("--scalp", choices=("universal", "truth", "skin-fit"), default="universal",
+                    help="the head model the volume is cut with (truth, skin-fit: diagnostics)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the per-seed rows here")
     ap.add_argument("--no-dense-baseline", action="store_true")
@@ -72,6 +93,8 @@ def main() -> None:
         args.surface = args.labels = "truth"
     args.truth_fields = args.surface == args.labels == "truth"
     mixed = args.surface != args.labels
+    if args.scalp != "universal" and (args.truth_fields or mixed):
+        ap.error("--scalp truth/skin-fit applies to the student's surface and labels only")
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -121,6 +144,8 @@ def main() -> None:
             evaluations = ex.head.stats["grid_evaluations"]
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
+            if args.scalp != "universal":
+                vol = hair_volume(ex.head, _diagnostic_scalp(args.scalp, heads, ex.head))
         occ = vol.occupancy()
         truth = _truth_occupancy(heads, vol) if occ.size else np.zeros(0, bool)
         union = (occ | truth).sum()
@@ -154,6 +179,8 @@ def main() -> None:
     secs = np.array([r["seconds"] for r in rows])
     what = ("exact teacher fields" if args.truth_fields else "student" if not mixed
             else f"{args.surface} surface, {args.labels} labels")
+    if args.scalp != "universal" and not (args.truth_fields or mixed):
+        what += f", head model: {args.scalp}"
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "

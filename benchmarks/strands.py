@@ -7,8 +7,8 @@ Per seed, after the extraction (student, or with ``--truth-fields`` the teacher'
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
 then, against the truth, the mean angle between strand segments (past each strand's rise from the
 scalp) and the true orientation field at their midpoints, the share of strand points inside the
-extracted hair volume (within one voxel) and inside the true one (within 3 mm), the share of
-strands entering the true head by more than 3 mm, and the ratio of each strand's length (past
+extracted hair volume (within one voxel) and inside the true one (within 3 mm; the others split
+into those inside the true head and those past the true hair), the share of strands entering the true head by more than 3 mm, and the ratio of each strand's length (past
 the rise) to the true strand traced from the same root (projected onto the true scalp) — the
 share within 20 %. And the orientation field the strands follow (carried from the hair surface
 into the volume), against the truth at 30,000 random points inside both volumes; with a student,
@@ -123,6 +123,8 @@ def main() -> None:
             in_extracted = float((volume(flat) < ex.volume.spacing).float().mean())
             head_sdf, hair_sdf = (a[0] for a in heads.sdf_parts(flat[None]))
             in_true = float((torch.maximum(hair_sdf, -head_sdf) < 0.003).float().mean())
+            # Where the others are: inside the true head, or past the true hair's surface.
+            in_true_head = float((head_sdf < -0.003).float().mean())
             inside_head = head_sdf.reshape(pts.shape[:2]) < -0.003
             crossing = float(inside_head.any(1).float().mean())
             along = torch.cat([torch.zeros(len(pts), 1), torch.cumsum((pts[:, 1:] - pts[:, :-1]).norm(dim=-1), 1)], 1)
@@ -141,6 +143,8 @@ def main() -> None:
         row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
                "angle_median_deg": round(float(ang.median()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
+               "outside_true_in_head": round(in_true_head, 4),
+               "outside_true_past_hair": round(1 - in_true - in_true_head, 4),
                "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
                "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
@@ -161,7 +165,9 @@ def main() -> None:
           f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (the field they follow, inside "
           f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
           f"{mean('strands_to_their_field_deg'):.1f}°); points inside the extracted "
-          f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} %; "
+          f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} % "
+          f"(outside it: {100 * mean('outside_true_in_head'):.1f} % inside the true head, "
+          f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "
           f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
           f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.0f} %")
