@@ -13,7 +13,8 @@ on their own); ``--surface truth`` or ``--labels truth`` replaces only one of th
 student's errors costs the IoU); ``--scalp truth`` replaces the universal fit's head model by the
 seed's true head and ``--scalp skin-fit`` fits the template to the student's skin vertices per
 head (scale and translation; what the universal fit costs, and what a per-head fit would give;
-their timings include the universal-fit volume computed first). Peak memory is the process's ru_maxrss (includes Python + torch, ~0.3 GiB).
+their timings include the universal-fit volume computed first). Peak memory is the process's
+ru_maxrss (includes Python + torch, ~0.3 GiB).
 With the student, the last line also gives |∇s| at its surface vertices (untimed).
 
 Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 import resource
 import time
 
@@ -64,9 +66,7 @@ def _diagnostic_scalp(kind: str, heads, head):
     from panohair.volume import scalp as sc
 
     if kind == "truth":
-        model = sc.procedural_scalp()
-        model.head_sdf = sc._numpy_sdf(lambda x: heads.head_sdf(x[None])[0])
-        return model
+        return replace(sc.procedural_scalp(), head_sdf=sc._numpy_sdf(lambda x: heads.head_sdf(x[None])[0]))
     skin = head.vertices[(head.hair < 0.5) & (head.vertices[:, 1] > -0.2)]
     pick = np.random.default_rng(0).choice(len(skin), min(4000, len(skin)), replace=False)
     s, t, _ = sc.fit_similarity(torch.from_numpy(skin[pick]), sc.template_sdf, *sc.UNIVERSAL_FIT)
@@ -179,7 +179,7 @@ def main() -> None:
     secs = np.array([r["seconds"] for r in rows])
     what = ("exact teacher fields" if args.truth_fields else "student" if not mixed
             else f"{args.surface} surface, {args.labels} labels")
-    if args.scalp != "universal" and not (args.truth_fields or mixed):
+    if args.scalp != "universal":
         what += f", head model: {args.scalp}"
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "

@@ -8,10 +8,11 @@ labels and orientations — the strand stage's own ceiling): roots, growth and o
 then, against the truth, the mean angle between strand segments (past each strand's rise from the
 scalp) and the true orientation field at their midpoints, the share of strand points inside the
 extracted hair volume (within one voxel) and inside the true one (within 3 mm; the others split
-into those inside the true head and those past the true hair), the share of strands entering the true head by more than 3 mm, and the ratio of each strand's length (past
-the rise) to the true strand traced from the same root (projected onto the true scalp) — the
-share within 20 %. And the orientation field the strands follow (carried from the hair surface
-into the volume), against the truth at 30,000 random points inside both volumes; with a student,
+into those inside the true head and those past the true hair), the share of strands entering
+the true head by more than 3 mm, and the ratio of each strand's length (past the rise) to the
+true strand traced from the same root (projected onto the true scalp) — the share within 20 %.
+And the orientation field the strands follow (carried from the hair surface into the volume),
+against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
 and the strands' segments against that field at their midpoints (how closely growth follows it).
 
@@ -123,9 +124,9 @@ def main() -> None:
             in_extracted = float((volume(flat) < ex.volume.spacing).float().mean())
             head_sdf, hair_sdf = (a[0] for a in heads.sdf_parts(flat[None]))
             in_true = float((torch.maximum(hair_sdf, -head_sdf) < 0.003).float().mean())
-            # Where the others are: inside the true head, or past the true hair's surface.
-            in_true_head = float((head_sdf < -0.003).float().mean())
+            # The points outside the true volume are either inside the true head or past the hair.
             inside_head = head_sdf.reshape(pts.shape[:2]) < -0.003
+            in_true_head = float(inside_head.float().mean())
             crossing = float(inside_head.any(1).float().mean())
             along = torch.cat([torch.zeros(len(pts), 1), torch.cumsum((pts[:, 1:] - pts[:, :-1]).norm(dim=-1), 1)], 1)
             crossing_body = float((inside_head & (along > rise[:, None] + 1e-4)).any(1).float().mean())

@@ -28,8 +28,8 @@ are averaged, so blocks must not overlap; the decoder sees every block scaled by
 24–26 hold the position (x in-plane on plane 0, y and z on plane 2: exact for |x|, |z| ≤ ⅓), 27–29
 the appearance (melanin, red, skin tone; constants on planes 0 and 2, APPEARANCE_PLANES), 30–31
 are zero. A line that misses the head stores d = +0.1 (outside everywhere) and zeros, one that
-starts inside (the neck, which leaves the box) d = −0.1. So the student's MLP must do real work — choose, among six
-candidate tangent-plane distances, the hit that governs the point, and blend labels and
+starts inside (the neck, which leaves the box) d = −0.1. So the student's MLP must do real work —
+choose, among six candidate tangent-plane distances, the hit that governs the point, and blend labels and
 orientations accordingly — as it must decode PanoHead's features, while everything it needs is
 local in the features, as in PanoHead. Limits: points whose nearest surface is hidden from all six
 axis directions (the inner side of a curtain of long hair) are encoded only approximately, and the
@@ -73,8 +73,9 @@ x as plane 0's u, y and z as plane 2's u and v (PLANE_AXES). Every channel, a co
 exact only for |w| ≤ 1/3 on its plane's depth axis, so these planes' depths are z and x, which the
 heads keep within 1/3, and never y, which long hair and the neck leave."""
 APPEARANCE_PLANES = (0, 2)
-"""Planes holding the appearance channels 27–29 (×3/2 each, so their average is the value): the
-two whose depth axes (z, x) the heads keep within 1/3, for the same reason as POSITION_PLANES."""
+"""Planes holding the appearance channels 27–29, each scaled by 3 / len(APPEARANCE_PLANES) so
+that the plane average is the value: the two whose depth axes (z, x) the heads keep within 1/3,
+for the same reason as POSITION_PLANES (on plane 1 the bottom of long hair read 2/3 of them)."""
 
 
 @dataclass(frozen=True)
@@ -412,13 +413,10 @@ class SyntheticTeacher:
         # neck and long hair ended at y ≈ −0.43).
         for p, au, a in POSITION_PLANES:
             feats[:, p, 24 + a] = (uu if au == 0 else vv)[None, None].expand(n, 3, e, e)
-        # Appearance: constants, on planes 0 and 2 only (depths z and x) at 3/2 so that the plane
-        # average is the value itself. On plane 1 (depth y) a constant folds too: below the chin
-        # the bottom of long hair read 2/3 of its melanin, red and skin tone.
         params = heads.params
         appearance = torch.stack([params.melanin, params.red, params.skin_tone], -1).to(self.device)
-        for p in APPEARANCE_PLANES:
-            feats[:, p, 27:30] = 1.5 * appearance[:, :, None, None, None]
+        share = 3 / len(APPEARANCE_PLANES)  # the planes are averaged
+        feats[:, list(APPEARANCE_PLANES), 27:30] = share * appearance[:, None, :, None, None, None]
         if cfg.trigrid_resolution != e:
             flat = feats.reshape(n, 3 * 32 * 3, e, e)
             flat = F.interpolate(flat, size=(cfg.trigrid_resolution,) * 2, mode="bilinear", align_corners=False)
