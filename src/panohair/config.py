@@ -75,6 +75,11 @@ class TrainConfig:
     """Projection loss in the first view only (the paper's ablation)."""
     tangential: bool = True
     """Use the tangential loss L_tan (off for the ablation)."""
+    attributes_only: bool = False
+    """Train the label and orientation trunk and heads alone (hair BCE, L_tan, L_proj) with the
+    geometry (SDF, colour, β) frozen: the student's surface points come from a render without
+    gradients and the geometry's terms are not computed. For refining a distilled student's
+    orientations without the distillation wearing its geometry down; needs --warmup-steps 0."""
     student_resolution: int = 64
     """Student render size (full images, one ray per pixel)."""
     teacher_resolution: int = 256

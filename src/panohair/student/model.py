@@ -256,6 +256,10 @@ class Student(nn.Module):
             s, grad = s.detach(), grad.detach()
         return s, grad
 
+    def attribute_parameters(self) -> list[nn.Parameter]:
+        """The parameters of the label and orientation trunk and heads (``--attributes-only``)."""
+        return [*self.mlp_attributes.parameters(), *self.head_hair.parameters(), *self.head_orient.parameters()]
+
     def density(self, sdf: Tensor) -> Tensor:
         """Density σ (...) of SDF values (...) with the learnable β (paper Eq. 1 applied to −s)."""
         return self.sdf2dens(sdf)

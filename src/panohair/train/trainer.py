@@ -247,13 +247,18 @@ def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator:
 def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, cameras: Tensor,
                        targets: dict[str, Tensor], cfg: TrainConfig, generator: torch.Generator) -> tuple[dict[str, Tensor], dict]:
     """The loss terms of one step. trigrid: (B, 3, 32, D, H, W); cameras (B·k, 25), k views per
-    latent with the rendered (first) view first; targets from :func:`teacher_targets`."""
+    latent with the rendered (first) view first; targets from :func:`teacher_targets`.
+
+    With ``cfg.attributes_only`` the render runs without gradients and only the terms of the
+    label and orientation heads (hair, tangential, projection) are returned."""
     n_lat, s = z.shape[0], cfg.student_resolution
+    geometry = not cfg.attributes_only
     k = cameras.shape[0] // n_lat
     first = torch.arange(n_lat, device=cameras.device) * k  # index of each latent's first view
     origins, dirs = camera_rays(cameras[first], s)
-    out = render_rays(model.field(trigrid), origins, dirs, n_coarse=cfg.coarse_samples,
-                      n_fine=cfg.fine_samples, generator=generator, activation=model.sdf2dens)
+    with torch.set_grad_enabled(geometry and torch.is_grad_enabled()):
+        out = render_rays(model.field(trigrid), origins, dirs, n_coarse=cfg.coarse_samples,
+                          n_fine=cfg.fine_samples, generator=generator, activation=model.sdf2dens)
     background = getattr(teacher, "background", 0.0)
     rgb = out.values["rgb"] + (1 - out.opacity[..., None]) * background
     image = rgb.transpose(1, 2).reshape(n_lat, 3, s, s)
@@ -264,21 +269,22 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     # are held fixed there, so that the orientation and label losses (λ3..λ5 = 10) cannot move the
     # geometry: it learns from the density, image and eikonal terms.
     x_s = (origins + t_hit[..., None] * dirs).detach()
-    _, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=True)
+    _, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=geometry)
     pred = model(trigrid, x_s)
     hair_prob = torch.where(hit, pred.hair_prob, torch.zeros_like(pred.hair_prob))
     hair_target = targets["hair"][first].reshape(n_lat, -1)
 
     terms: dict[str, Tensor] = {}
-    with torch.no_grad():
-        beta = model.sdf2dens.beta.detach()
-        mids = origins[:, :, None] + out.t[..., None] * dirs[:, :, None]
-        teacher_density = teacher.density(z, mids.reshape(n_lat, -1, 3), beta=float(beta))
-    terms["density"] = density_l1(out.density.reshape(n_lat, -1), teacher_density)
-    if cfg.occupancy > 0:
-        terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta), generator,
-                                            cfg.near_surface)
-    terms["image"] = image_mse(image, targets["image"][first])
+    beta = model.sdf2dens.beta.detach()
+    if geometry:
+        with torch.no_grad():
+            mids = origins[:, :, None] + out.t[..., None] * dirs[:, :, None]
+            teacher_density = teacher.density(z, mids.reshape(n_lat, -1, 3), beta=float(beta))
+        terms["density"] = density_l1(out.density.reshape(n_lat, -1), teacher_density)
+        if cfg.occupancy > 0:
+            terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta),
+                                                generator, cfg.near_surface)
+        terms["image"] = image_mse(image, targets["image"][first])
     # Labels are learnt where the student has a surface; the silhouette itself is the image and
     # density terms' job (a missed pixel has no label to correct).
     terms["hair"] = hair_bce(hair_prob, hair_target, valid=hit.float())
@@ -287,7 +293,8 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     if cfg.tangential:
         terms["tangential"] = tangential_loss(pred.orientation.reshape(-1, 3), grad_s.detach().reshape(-1, 3),
                                               hair_weight.reshape(-1))
-    terms["eikonal"] = eikonal_loss(grad_s.reshape(-1, 3), hit.reshape(-1).float())
+    if geometry:
+        terms["eikonal"] = eikonal_loss(grad_s.reshape(-1, 3), hit.reshape(-1).float())
 
     # Visibility: view 0's points are its own first hits; the other views use the teacher's depth
     # (a teacher without depth maps gives no occlusion test there).
@@ -332,6 +339,8 @@ class Trainer:
                 f"--lr-end {cfg.lr_end} must be a positive number")
         require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
+        require(not (cfg.attributes_only and cfg.warmup_steps > 0),
+                "--attributes-only trains no geometry, so it has no warm-up; pass --warmup-steps 0")
         self.cfg = cfg
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
@@ -349,7 +358,11 @@ class Trainer:
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(cfg.seed)
             self.model = Student(StudentConfig(hidden=cfg.hidden, feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        if cfg.attributes_only:
+            trained = set(map(id, self.model.attribute_parameters()))
+            for p in self.model.parameters():
+                p.requires_grad_(id(p) in trained)
+        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad], lr=cfg.lr)
         self.weights = LossWeights(density_decay_end=cfg.density_decay_end, eikonal=cfg.eikonal,
                                    occupancy=cfg.occupancy,
                                    tangential=LossWeights.tangential if cfg.tangential else 0.0)
@@ -392,6 +405,9 @@ class Trainer:
         tensors, meta = load_checkpoint(path, device=self.device)
         if meta.get("kind") != "panohair-student-training":
             raise InputError(f"{path} is not a panohair training checkpoint")
+        if meta.get("train", {}).get("attributes_only", "False") != str(self.cfg.attributes_only):
+            raise InputError(f"{path}: --attributes-only differs from the run it resumes (its optimiser "
+                             "holds other parameters); start a new run with --init instead")
         saved = Student.from_config_dict(meta["student"]).config_dict()
         if saved != self.model.config_dict():
             raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
@@ -481,6 +497,8 @@ class Trainer:
             # Averaging by hand (rather than DistributedDataParallel's hooks) keeps the double
             # backward through the SDF gradient (L_tan, eikonal) out of DDP's bucketing.
             for p in self.model.parameters():
+                if not p.requires_grad:
+                    continue
                 if p.grad is None:
                     p.grad = torch.zeros_like(p)
                 dist.all_reduce(p.grad)
