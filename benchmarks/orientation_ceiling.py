@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from panohair.eval.evaluate import load_student, parse_seeds, student_views
+from panohair.eval.metrics import angle3d_deg, tangential_error
 from panohair.geometry.cameras import standard_views
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.teachers.synthetic.teacher import SyntheticTeacher
@@ -50,12 +51,6 @@ def surface_samples(model, teacher, seeds: list[int], views: int, resolution: in
         out["o"].append(sv["orientation"][m])
         out["n"].append(sv["normal"][m])
     return {k: torch.cat(v) for k, v in out.items()}
-
-
-def angle_deg(a: torch.Tensor, b: torch.Tensor) -> float:
-    """Mean sign-free angle (degrees) between rows of a and b (M, 3)."""
-    c = F.cosine_similarity(a, b, dim=-1).abs().clamp(max=1)
-    return float(torch.rad2deg(torch.acos(c)).mean())
 
 
 def fit(net: nn.Module, train: dict, iterations: int, batch: int = 8192, lr: float = 1e-3) -> None:
@@ -94,22 +89,21 @@ def main() -> None:
         net = nn.Sequential(*layers, nn.Linear(width, 3))
     else:
         net = nn.Sequential(copy.deepcopy(model.mlp_attributes), copy.deepcopy(model.head_orient))
-    net_before = angle_deg(net(ev["f"]).detach(), ev["t"]) if not args.wide else None
+    net_before = angle3d_deg(net(ev["f"]).detach(), ev["t"]) if not args.wide else None
     t1 = time.perf_counter()
     fit(net, tr, args.iterations)
     with torch.no_grad():
-        oracle_eval = angle_deg(net(ev["f"]), ev["t"])
-        oracle_train = angle_deg(net(tr["f"][:50000]), tr["t"][:50000])
-    n = F.normalize(ev["n"], dim=-1)
+        oracle_eval = angle3d_deg(net(ev["f"]), ev["t"])
+        oracle_train = angle3d_deg(net(tr["f"][:50000]), tr["t"][:50000])
     report = {
         "eval_points": len(ev["f"]), "train_points": len(tr["f"]),
-        "student_angle3d_deg": angle_deg(ev["o"], ev["t"]),
+        "student_angle3d_deg": angle3d_deg(ev["o"], ev["t"]),
         "oracle_angle3d_deg": oracle_eval, "oracle_train_angle3d_deg": oracle_train,
         "oracle_net": "3 x 256 fresh" if args.wide else "copy of the student's orientation trunk and head",
         "student_head_copy_before_fit_deg": net_before,
-        "truth_tangential_vs_student_normal": float((ev["t"] * n).sum(-1).abs().mean()),
-        "student_tangential": float((F.normalize(ev["o"], dim=-1) * n).sum(-1).abs().mean()),
-        "student_normal_vs_true_normal_deg": angle_deg(ev["n"], ev["n_true"]),
+        "truth_tangential_vs_student_normal": tangential_error(ev["t"], ev["n"]),
+        "student_tangential": tangential_error(ev["o"], ev["n"]),
+        "student_normal_vs_true_normal_deg": angle3d_deg(ev["n"], ev["n_true"]),
         "gather_s": round(gather_s, 1), "fit_s": round(time.perf_counter() - t1, 1),
     }
     print(json.dumps(report, indent=1))

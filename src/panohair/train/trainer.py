@@ -270,8 +270,8 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     # geometry: it learns from the density, image and eikonal terms.
     x_s = (origins + t_hit[..., None] * dirs).detach()
     _, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=geometry)
-    pred = model(trigrid, x_s)
-    hair_prob = torch.where(hit, pred.hair_prob, torch.zeros_like(pred.hair_prob))
+    hair_at_s, orientation = model.hair_and_orientation(trigrid, x_s)  # the attribute trunk only
+    hair_prob = torch.where(hit, hair_at_s, torch.zeros_like(hair_at_s))
     hair_target = targets["hair"][first].reshape(n_lat, -1)
 
     terms: dict[str, Tensor] = {}
@@ -291,7 +291,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     hair_weight = (hair_target * hit).detach()
     # The normal in L_tan is held fixed too: L_tan turns the orientations toward the tangent plane.
     if cfg.tangential:
-        terms["tangential"] = tangential_loss(pred.orientation.reshape(-1, 3), grad_s.detach().reshape(-1, 3),
+        terms["tangential"] = tangential_loss(orientation.reshape(-1, 3), grad_s.detach().reshape(-1, 3),
                                               hair_weight.reshape(-1))
     if geometry:
         terms["eikonal"] = eikonal_loss(grad_s.reshape(-1, 3), hit.reshape(-1).float())
@@ -309,7 +309,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
         v0 = b * k
         sel = hit[b]
         loss_b, st = projection_loss(
-            x_s[b][sel], pred.orientation[b][sel], cameras[v0: v0 + k],
+            x_s[b][sel], orientation[b][sel], cameras[v0: v0 + k],
             targets["gabor_theta"][v0: v0 + k], targets["gabor_weight"][v0: v0 + k],
             visible_depth=depth[v0: v0 + k], depth_tolerance=VISIBILITY_TOLERANCE,
             single_view=cfg.single_view, point_weight=hair_target[b][sel],
