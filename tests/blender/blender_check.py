@@ -2,7 +2,7 @@
 user would, report what Blender sees as JSON, and render one PNG.
 
     .venv-blender/bin/python tests/blender/blender_check.py --usd S.usdc --ply M.ply --png out.png --json r.json
-        [--ply-scale 0.45]
+        [--ply-scale 0.45] [--usd-thick ONE_WIDE_STRAND.usdc]
 
 Any failure raises, so the process exits non-zero (bpy as a module propagates exceptions; the
 `blender -b --python` binary would need `--python-exit-code 1` for that).
@@ -28,6 +28,9 @@ def main() -> None:
     ap.add_argument("--json", required=True)
     ap.add_argument("--ply-scale", type=float, default=1.0,
                     help="PLY import Scale (the README's recipe: 0.45, the strands' metersPerUnit)")
+    ap.add_argument("--usd-thick", default=None,
+                    help="one wide straight strand along x: rendered from above with Cycles, its "
+                         "length and thickness in pixels are reported")
     args = ap.parse_args()
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -89,8 +92,44 @@ def main() -> None:
     scene.camera = cam
     scene.render.filepath = args.png
     bpy.ops.render.render(write_still=True)
+    if args.usd_thick:
+        report["thick"] = _strand_pixels(args.usd_thick)
     with open(args.json, "w") as fh:
         json.dump(report, fh)
+
+
+def _strand_pixels(path: str, size: int = 400) -> dict:
+    """Import ``path`` the default way and render it with Cycles (which draws curves at their
+    radius; Workbench draws hair as thin lines whatever the radius) through an orthographic
+    camera looking down Blender's z: the strand's extent in pixels along and across it, and the
+    object's scale."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.usd_import(filepath=path)
+    obj = next(o for o in bpy.data.objects if o.type == "CURVES")
+    scene = bpy.context.scene
+    scene.render.engine = "CYCLES"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 4
+    scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.film_transparent = True  # the strand's coverage is the alpha channel
+    scene.render.image_settings.color_mode = "RGBA"
+    cam_data = bpy.data.cameras.new("top")
+    cam_data.type = "ORTHO"
+    cam_data.ortho_scale = 0.5
+    cam = bpy.data.objects.new("top", cam_data)
+    scene.collection.objects.link(cam)
+    cam.location = (0.0, 0.0, 5.0)
+    scene.camera = cam
+    png = path + ".png"
+    scene.render.filepath = png
+    bpy.ops.render.render(write_still=True)
+    img = bpy.data.images.load(png)
+    alpha = np.array(img.pixels[:], np.float32).reshape(size, size, 4)[..., 3]
+    ys, xs = np.nonzero(alpha > 0.5)
+    if len(xs) == 0:
+        raise RuntimeError("the wide strand did not render")
+    return {"length_px": int(xs.max() - xs.min() + 1), "width_px": int(ys.max() - ys.min() + 1),
+            "object_scale": list(obj.matrix_world.to_scale())}
 
 
 if __name__ == "__main__":

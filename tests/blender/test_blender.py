@@ -19,6 +19,7 @@ from panohair.io.strands import PANOHEAD_METERS_PER_UNIT, Strands, write_strands
 ROOT = Path(__file__).resolve().parents[2]
 BLENDER_PY = ROOT / ".venv-blender" / "bin" / "python"
 CHECK = Path(__file__).with_name("blender_check.py")
+THICK_LENGTH, THICK_WIDTH = 0.4, 0.04  # the wide strand of the thickness check, PanoHead units
 
 pytestmark = [
     pytest.mark.blender,
@@ -50,9 +51,13 @@ def imported(tmp_path_factory):
     hair = (v[:, 1] > 0).astype(np.float32)
     orient = np.tile(np.array([[0.0, -1.0, 0.0]], np.float32), (len(v), 1))
     ply = write_ply(tmp / "head.ply", v, f, {"hair": hair, "orientation": orient})
+    line = np.zeros((1, 50, 3), np.float32)
+    line[0, :, 0] = np.linspace(-THICK_LENGTH / 2, THICK_LENGTH / 2, 50)
+    thick = write_strands(tmp / "thick.usdc", Strands.from_array(line, widths=np.full((1, 50), THICK_WIDTH, np.float32)))
     png, out = tmp / "render.png", tmp / "report.json"
     r = subprocess.run([str(BLENDER_PY), str(CHECK), "--usd", str(usd), "--ply", str(ply), "--png", str(png),
-                        "--json", str(out), "--ply-scale", str(PANOHEAD_METERS_PER_UNIT)],
+                        "--json", str(out), "--ply-scale", str(PANOHEAD_METERS_PER_UNIT),
+                        "--usd-thick", str(thick)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     return {"strands": strands, "report": json.loads(out.read_text()), "png": png, "mesh": (v, f)}
@@ -73,11 +78,23 @@ def test_usd_strands_import_as_hair_curves_with_points_and_radii(imported):
     assert d.max() < 1e-6 and len(set(idx.tolist())) == len(ours)
     worst = max(np.abs(ours[i] - theirs[j]).max() for i, j in enumerate(idx))
     assert worst < 1e-6
-    # Blender stores radius = USD width / 2 and, unlike the points, does not rescale it by
-    # metersPerUnit (Blender 5.0's importer; the README's known limits say so).
+    # Blender stores radius = USD width / 2 in the object's space, beside the points, and puts
+    # metersPerUnit into the object's transform, which scales both (test below).
     radius = np.asarray(c["radius"])
     theirs_r = np.concatenate([radius[offsets[j]:offsets[j + 1]] for j in idx])
     np.testing.assert_allclose(theirs_r, 0.5 * s.widths, rtol=1e-5)
+
+
+def test_strand_thickness_keeps_its_ratio_to_the_strand_length(imported):
+    # A strand 0.4 units long and 0.04 wide, rendered from above with Cycles: the importer puts
+    # metersPerUnit into the object's transform, which scales the radii with the points, so the
+    # rendered width is W / (L + W) ≈ 0.091 of the rendered length (the round ends add W). Were
+    # the radii left unscaled while the points shrank by 0.45, it would be 0.18.
+    t = imported["report"]["thick"]
+    np.testing.assert_allclose(t["object_scale"], PANOHEAD_METERS_PER_UNIT, rtol=1e-6)
+    ratio = t["width_px"] / t["length_px"]
+    expected = THICK_WIDTH / (THICK_LENGTH + THICK_WIDTH)
+    assert abs(ratio - expected) < 2.0 / t["length_px"], t  # ± 2 px of edge pixels
 
 
 def test_ply_mesh_imports_with_its_vertex_attributes(imported):
