@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/extract_grid.py [--resolution 512] [--shapes head,student]
         [--coarse 32] [--margin 1.0] [--chunk 262144] [--threads 1] [--device cpu]
-        [--perturb 0.0]
+        [--perturb 0.0] [--shapes trained --seed 1004 [--checkpoint C]] [--no-repair]
 
 Shapes, over [-bound, bound]³ (default [-0.75, 0.75]³):
   head     an analytic head-like SDF: cranium, face, nose, ears and a neck leaving the grid
@@ -19,7 +19,9 @@ Each path runs in its own (spawned) process, so the seconds and the peak memory
 (resource.getrusage ru_maxrss of that process, which includes ~0.3 GiB for Python + torch) are
 those of that path alone; both write their grid to a temporary .npy that the parent compares:
 marching cubes on both, the larger of the two one-sided max nearest-vertex distances (voxels),
-Euler characteristic V − E + F and connected components. Dense at 512³ with the student takes
+Euler characteristic V − E + F and connected components; the sparse path's crossing-edge repair
+(its evaluations are part of the sparse count) is reported on its own line, and ``--no-repair``
+runs the sparse path without it. Dense at 512³ with the student takes
 minutes on 2 cores; ``--resolution`` lowers it (the line says what ran).
 """
 
@@ -96,7 +98,7 @@ def _build(shape: str, device: torch.device, perturb: float, checkpoint: str | N
 
 
 def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, threads, perturb, checkpoint,
-           seed, queue):
+           seed, repair, queue):
     if threads:
         torch.set_num_threads(threads)
     from panohair.extract.grid import (
@@ -113,14 +115,15 @@ def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, 
     t0 = time.perf_counter()
     if mode == "dense":
         grid = dense_sdf_grid(fn, spec, device=dev, chunk=chunk)
-        stats = {"levels": []}
+        stats = {"levels": [], "repair": None}
     else:
-        grid, stats = sparse_sdf_grid(fn, spec, coarse=coarse, margin=margin, device=dev, chunk=chunk)
+        grid, stats = sparse_sdf_grid(fn, spec, coarse=coarse, margin=margin, device=dev, chunk=chunk,
+                                       repair=repair)
     seconds = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     np.save(path, grid)
     queue.put({"evaluations": fn.evaluations, "seconds": seconds, "peak_kib": peak, "base_kib": base,
-                   "levels": stats["levels"], "max_batch": fn.max_batch})
+                   "levels": stats["levels"], "repair": stats["repair"], "max_batch": fn.max_batch})
 
 
 def _run(ctx, tmp, mode, shape, args):
@@ -128,7 +131,8 @@ def _run(ctx, tmp, mode, shape, args):
     queue = ctx.Queue()
     proc = ctx.Process(target=_child, args=(path, shape, mode, args.resolution, args.bound, args.coarse,
                                             args.margin, args.chunk, args.device, args.threads,
-                                            args.perturb, args.checkpoint, args.seed, queue))
+                                            args.perturb, args.checkpoint, args.seed, not args.no_repair,
+                                            queue))
     proc.start()
     result = queue.get()
     proc.join()
@@ -155,6 +159,7 @@ def main() -> None:
     ap.add_argument("--perturb", type=float, default=0.0)
     ap.add_argument("--checkpoint", default=None, help="student checkpoint for the 'trained' shape (default: shipped)")
     ap.add_argument("--seed", type=int, default=1000, help="latent seed for the 'trained' shape")
+    ap.add_argument("--no-repair", action="store_true", help="sparse grid without its crossing-edge repair")
     args = ap.parse_args()
 
     from panohair.extract.grid import GridSpec, surface_agreement
@@ -183,6 +188,9 @@ def main() -> None:
                 print(f"  {shape} sparse level stride {lv['stride']:>2} (lattice {lv['lattice']}³): "
                       f"{lv['evaluations']:>9,} evaluations, {lv['cells_refined']:>8,} cells refined, "
                       f"{lv['seconds']:.2f} s")
+            rep = sp["repair"]
+            print(f"  {shape} sparse crossing-edge repair: {rep['evaluations']:,} evaluations in "
+                  f"{rep['rounds']} rounds, {rep['seconds']:.2f} s")
             mib = lambda kib: kib / 1024
             print(f"  {shape} peak RSS: sparse {mib(sp['peak_kib']):.0f} MiB, dense {mib(de['peak_kib']):.0f} MiB "
                   f"(process before the grid: {mib(sp['base_kib']):.0f} / {mib(de['base_kib']):.0f} MiB; "

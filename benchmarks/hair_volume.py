@@ -125,11 +125,12 @@ def main() -> None:
             if args.surface == "truth":
                 grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
                 v, f = marching_cubes(grid, spec.bound)
-                evaluations = gstats["evaluations"]
+                evaluations, repaired = gstats["evaluations"], gstats["repair"]["evaluations"]
             else:
                 student_head = extract_head(setup.model, trigrid, spec)
                 grid, v, f = student_head.sdf, student_head.vertices, student_head.faces
                 evaluations = student_head.stats["grid_evaluations"]
+                repaired = student_head.stats["grid_repair_evaluations"]
             if args.labels == "truth":
                 with torch.no_grad():
                     lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
@@ -142,6 +143,7 @@ def main() -> None:
             ex, timings = extract_seed(setup, seed)
             vol = ex.volume
             evaluations = ex.head.stats["grid_evaluations"]
+            repaired = ex.head.stats["grid_repair_evaluations"]
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
             if args.scalp != "universal":
@@ -153,6 +155,7 @@ def main() -> None:
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
                "seconds": round(timings["total"], 3), "evaluations": int(evaluations),
+               "repair_evaluations": int(repaired),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -185,6 +188,9 @@ def main() -> None:
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
           f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
+    rep = np.array([r["repair_evaluations"] for r in rows])
+    print(f"sparse grid's crossing-edge repair: {int((rep > 0).sum())} of {len(rows)} seeds needed it, "
+          f"{int(rep.sum())} evaluations in all (max {int(rep.max())} on one seed)")
     if grads:
         g = np.concatenate(grads)
         q = np.percentile(g, [5, 50, 95])

@@ -241,7 +241,7 @@ def test_sparse_gives_the_dense_surface(name, dense_grids):
 
     # Cost: the stats count what sdf_fn really saw, and it is a fraction of the dense grid.
     assert stats["evaluations"] == counting.evaluations
-    assert stats["evaluations"] == sum(lv["evaluations"] for lv in stats["levels"])
+    assert stats["evaluations"] == sum(lv["evaluations"] for lv in stats["levels"]) + stats["repair"]["evaluations"]
     assert stats["dense_equivalent"] == R**3
     assert stats["ratio"] == pytest.approx(R**3 / counting.evaluations)
     assert stats["ratio"] > 4, f"{name}: ratio {stats['ratio']:.1f}"
@@ -251,9 +251,10 @@ def test_sparse_gives_the_dense_surface(name, dense_grids):
 
 def test_margin_is_what_finds_features_between_coarse_nodes(dense_grids):
     """Sign changes alone (margin 0) miss the brim that no coarse node sees; the Lipschitz test
-    (margin 1) finds it."""
+    (margin 1) finds it. (The repair, off here, would also follow the brim out from where it
+    meets the sphere: test_repair_recovers_a_steep_feature_the_refinement_missed.)"""
     dense = dense_grids["sphere_with_brim"]
-    lost, _ = sparse_sdf_grid(sphere_with_brim, GridSpec(R, BOUND), margin=0.0)
+    lost, _ = sparse_sdf_grid(sphere_with_brim, GridSpec(R, BOUND), margin=0.0, repair=False)
     vd, _ = marching_cubes(dense, BOUND)
     vl, _ = marching_cubes(lost, BOUND)
     assert max_vertex_distance_voxels(vd, vl) > 5
@@ -264,7 +265,7 @@ def test_margin_zero_fill_still_stays_a_voxel_from_zero(dense_grids):
     """Without the Lipschitz test, unrefined cells touch the surface closely; their fill is
     still clamped to |value| ≥ one voxel (anything smaller is an exact evaluation)."""
     dense = dense_grids["sphere_with_brim"]
-    lost, _ = sparse_sdf_grid(sphere_with_brim, GridSpec(R, BOUND), margin=0.0)
+    lost, _ = sparse_sdf_grid(sphere_with_brim, GridSpec(R, BOUND), margin=0.0, repair=False)
     small = np.abs(lost) < H
     np.testing.assert_array_equal(lost[small], dense[small])
 
@@ -308,6 +309,79 @@ def test_steep_sdf_with_matching_margin(dense_grids):
     agree = surface_agreement(dense, sparse, BOUND)
     assert agree["max_vertex_distance"] <= 0.5 and agree["same_topology"]
     assert stats["ratio"] > 4
+
+
+def crossing_edge_ends(grid):
+    """(R, R, R) bool: both ends of every grid edge across which grid changes sign."""
+    inside = grid < 0
+    ends = np.zeros_like(inside)
+    for d in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[d], b[d] = slice(0, -1), slice(1, None)
+        cross = inside[tuple(a)] != inside[tuple(b)]
+        ends[tuple(a)] |= cross
+        ends[tuple(b)] |= cross
+    return ends
+
+
+def steep_brim(p):
+    return 20.0 * sphere_with_brim(p)
+
+
+def test_repair_recovers_a_steep_feature_the_refinement_missed():
+    """|∇s| = 20 and a brim 2.4 voxels thick: the refinement rule misses most of the brim (only
+    where it meets the sphere do cells split); the repair follows it from there, edge by edge,
+    until the grid is the dense grid's wherever the surface crosses an edge."""
+    spec = GridSpec(R, BOUND)
+    dense = dense_sdf_grid(steep_brim, spec)
+    lost, lost_stats = sparse_sdf_grid(steep_brim, spec, repair=False)
+    assert lost_stats["repair"]["evaluations"] == 0
+    assert not np.array_equal(lost < 0, dense < 0)
+    assert surface_agreement(dense, lost, BOUND)["max_vertex_distance"] > 5
+
+    counting = CountingSDF(steep_brim)
+    fixed, stats = sparse_sdf_grid(counting, spec)
+    assert np.array_equal(fixed < 0, dense < 0)
+    ends = crossing_edge_ends(dense)
+    np.testing.assert_array_equal(fixed[ends], dense[ends])
+    vd, fd = marching_cubes(dense, BOUND)
+    vf, ff = marching_cubes(fixed, BOUND)
+    np.testing.assert_array_equal(vd, vf)
+    np.testing.assert_array_equal(fd, ff)
+    assert stats["repair"]["rounds"] > 5  # it had to walk along the brim
+    assert stats["evaluations"] == counting.evaluations == (
+        sum(lv["evaluations"] for lv in stats["levels"]) + stats["repair"]["evaluations"])
+    assert stats["ratio"] > 4
+
+
+def test_repair_makes_the_vertices_exact_on_a_steep_wavy_surface():
+    """A steep wavy sphere from a stride-16 coarse lattice: signs all right, but a few crossing
+    edges end in a fill, which moves their vertices; the repair evaluates those ends."""
+    fn = lambda p: 20.0 * wavy_sphere(p)
+    spec = GridSpec(R, BOUND)
+    dense = dense_sdf_grid(fn, spec)
+    ends = crossing_edge_ends(dense)
+    lost, _ = sparse_sdf_grid(fn, spec, coarse=8, repair=False)
+    assert np.array_equal(lost < 0, dense < 0) and (lost[ends] != dense[ends]).any()
+    assert surface_agreement(dense, lost, BOUND)["max_vertex_distance"] > 0.05
+    fixed, stats = sparse_sdf_grid(fn, spec, coarse=8)
+    np.testing.assert_array_equal(fixed[ends], dense[ends])
+    np.testing.assert_array_equal(marching_cubes(fixed, BOUND)[0], marching_cubes(dense, BOUND)[0])
+    assert 0 < stats["repair"]["evaluations"] < 100
+
+
+def test_repair_evaluates_no_point_twice():
+    seen = []
+
+    def fn(p):
+        seen.append(p[0].clone())
+        return steep_brim(p)
+
+    _, stats = sparse_sdf_grid(fn, GridSpec(R, BOUND))
+    pts = torch.cat(seen).numpy()
+    assert stats["repair"]["evaluations"] > 0
+    assert len(pts) == stats["evaluations"] == len(np.unique(pts, axis=0))
 
 
 def wavy_sphere(p):

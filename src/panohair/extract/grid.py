@@ -35,6 +35,17 @@ at its surface |∇s| has median 4.0, 95th percentile 18, ``benchmarks/hair_volu
 the sparse and dense grids give the same surface (seeds 1000 and 1004 at 512³,
 ``benchmarks/extract_grid.py --shapes trained --seed S``).
 
+Repair (``repair=True``, the default). Past the assumption a cell beside the surface can stay
+unsplit, and its fill then sits at the end of a grid edge the surface crosses (on the shipped
+student, 6 of the 267,580 crossing edges of seed 1004 at 512³, moving their vertices by up to
+0.4 voxel). After the last level every grid edge across which the grid changes sign is checked
+and its filled ends are evaluated; an end whose sign flips exposes its neighbours' edges, which
+the next round checks, until no crossing edge has a filled end. Then every marching-cubes
+vertex is computed from two exact values, whatever the field's steepness; what no refinement
+rule can promise is a feature that no evaluated node sees at all. The check runs on the box of
+coarse cells that can hold inside voxels (every crossing edge has an inside end), about a tenth
+of the grid for a head.
+
 The lattices cover indices 0 … P − 1 with P = S·⌈(R − 1)/S⌉ + 1 ≥ R; nodes past R − 1 (at most
 S − 1 layers just outside +bound) are evaluated when a level needs them but never written out.
 """
@@ -241,6 +252,7 @@ _OFF27 = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(2
 # Corner offsets of a unit cell (C order), also the 8 children's positions inside their parent.
 _OFF8 = np.stack(np.meshgrid(*[np.arange(2)] * 3, indexing="ij"), -1).reshape(8, 3).astype(np.int64)
 # _CHILD[c, k]: index into the 27 nodes of corner k of child c.
+_OFF6 = np.concatenate([np.eye(3, dtype=np.int64), -np.eye(3, dtype=np.int64)])  # edge neighbours
 _CHILD = np.array([[int(np.dot(c + k, (9, 3, 1))) for k in _OFF8] for c in _OFF8], np.int64)
 
 
@@ -324,6 +336,7 @@ def sparse_sdf_grid(
     device=None,
     chunk: int = 2**20,
     progress: Progress | None = None,
+    repair: bool = True,
 ) -> tuple[np.ndarray, dict]:
     """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring).
 
@@ -332,13 +345,16 @@ def sparse_sdf_grid(
     S = 1 evaluates everything). margin: refine cells whose smallest corner |s| is below
     margin × their diagonal; exact (same surface as dense) for SDFs with Lipschitz constant
     ≤ 2·margin; cells whose corners change sign are always refined. progress: called as
-    progress(levels done, levels in all) after each level.
+    progress(levels done, levels in all) after each level. repair: run the crossing-edge repair
+    (module docstring) after the last level.
 
     Returns (grid, stats): grid (R, R, R) float32 indexed [x, y, z], exact on every fine cell
-    the surface crosses, elsewhere sign-correct with |value| ≥ one voxel; stats a dict with
-    evaluations (sdf_fn points), dense_equivalent (R³), ratio (dense/evaluations), seconds
-    (total), seconds_per_level (list) and levels (per level: stride, lattice, evaluations,
-    cells_refined, seconds).
+    the surface crosses, elsewhere sign-correct with |value| ≥ one voxel (under the refinement
+    rule's assumption; with ``repair``, for any field, both ends of every grid edge across which
+    the returned grid changes sign are exact); stats a dict with evaluations (sdf_fn points, the
+    repair's included), dense_equivalent (R³), ratio (dense/evaluations), seconds (total),
+    seconds_per_level (list), levels (per level: stride, lattice, evaluations, cells_refined,
+    seconds) and repair (rounds, evaluations, seconds; zeros without it).
     """
     spec = GridSpec() if spec is None else spec
     chunk = _check_chunk(chunk)
@@ -363,6 +379,7 @@ def sparse_sdf_grid(
         t0 = time.perf_counter()
         cvals = _eval_lattice(sdf_fn, axis[::stride].contiguous(), chunk)
         evaluations = n**3
+        crop = None  # fine index box [lo, hi) holding every voxel that can end up inside
         if stride == 1:
             out[...] = cvals[:r, :r, :r]
             cells = np.zeros((0, 3), np.int64)
@@ -371,6 +388,15 @@ def sparse_sdf_grid(
             flagged = _flag(corners, margin * stride * h * math.sqrt(3.0))
             cells = np.argwhere(flagged).astype(np.int64) * stride  # (K, 3) fine min corners
             _fill_coarse(out, cvals, stride, h)
+            # An unflagged coarse cell keeps its corners' one sign, so inside voxels lie in flagged
+            # cells or in cells with a negative corner.
+            maybe = np.argwhere(flagged | (corners.min(-1) < 0))
+            if len(maybe) and repair:
+                crop = (maybe.min(0) * stride, np.minimum((maybe.max(0) + 1) * stride + 1, r))
+                # Which voxels of the crop hold evaluated values: the coarse nodes now, each
+                # level's new nodes as they come (the repair evaluates only the others).
+                exact = np.zeros(tuple(crop[1] - crop[0]), bool)
+                exact[::stride, ::stride, ::stride] = True  # crop[0] is on the coarse lattice
         lattice = np.stack(np.meshgrid(*[np.arange(n, dtype=np.int64) * stride] * 3, indexing="ij"), -1)
         prev_keys = ((lattice[..., 0] * p + lattice[..., 1]) * p + lattice[..., 2]).reshape(-1)
         prev_vals = cvals.reshape(-1)
@@ -408,6 +434,10 @@ def sparse_sdf_grid(
                 new = int((~known).sum())
                 uvals[~known] = _eval_keys(sdf_fn, ukeys[~known], p, axis, chunk)
                 evaluations += new
+                if crop is not None:
+                    mark = ui[~known] - crop[0]
+                    mark = mark[((mark >= 0) & (mark < exact.shape)).all(-1)]
+                    exact[mark[:, 0], mark[:, 1], mark[:, 2]] = True
                 if c == 1:
                     # Last level: every node of every refined stride-2 cell is exact.
                     _write(out, ui, uvals)
@@ -426,6 +456,13 @@ def sparse_sdf_grid(
                 progress(len(levels), n_levels)
             s = c
 
+        t0 = time.perf_counter()
+        fixed = {"rounds": 0, "evaluations": 0}
+        if crop is not None:
+            fixed = _repair_crossings(out, crop[0], exact, p, sdf_fn, axis, chunk)
+            evaluations += fixed["evaluations"]
+        fixed["seconds"] = time.perf_counter() - t0
+
     dense = r**3
     stats = {
         "evaluations": int(evaluations),
@@ -434,8 +471,73 @@ def sparse_sdf_grid(
         "seconds": time.perf_counter() - t_all,
         "seconds_per_level": [lv["seconds"] for lv in levels],
         "levels": levels,
+        "repair": fixed,
     }
     return out, stats
+
+
+REPAIR_ROUNDS = 64
+"""Most rounds of :func:`_repair_crossings`: the first evaluates the filled ends of every
+crossing edge, each later one those that a sign flipped in the round before exposed (a missed
+part of a feature is recovered that way, a node's width per round)."""
+
+
+def _repair_crossings(out: np.ndarray, lo: np.ndarray, exact: np.ndarray, p: int, sdf_fn: SDFFn,
+                      axis: Tensor, chunk: int) -> dict:
+    """Evaluate, in place, every filled end of a grid edge across which ``out`` changes sign.
+
+    lo (3,): the fine index of the crop's first voxel; exact (X, Y, Z) bool: the crop, a box of
+    voxels holding every inside voxel (so every crossing edge), True where the value was
+    evaluated (updated here).
+    Marching cubes places a vertex on each crossing edge by its two end values, so once both are
+    exact the vertex is the dense grid's. A filled end arises where the field is steeper than the
+    refinement rule assumes: a cell left unsplit next to the surface holds the trilinear fill
+    of its corners (e.g. −0.028 where the field is −0.0035 on the shipped student). An
+    evaluated end whose sign differs from its fill moves the surface, and the edges around it
+    are checked in the next round.
+    Returns {"rounds", "evaluations"}.
+    """
+    hi = lo + np.array(exact.shape)
+    sub = out[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]  # a view: writes land in out
+    shape = np.array(sub.shape)
+    neg = sub < 0
+    ends = []
+    for d in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[d], b[d] = slice(0, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        bad = (neg[a] != neg[b]) & ~(exact[a] & exact[b])
+        if bad.any():  # rarely: argwhere costs more than the test
+            bad = np.argwhere(bad)
+            ends += [bad, bad + np.eye(3, dtype=np.int64)[d]]
+    if not ends:
+        return {"rounds": 0, "evaluations": 0}
+    todo = np.unique(np.concatenate(ends), axis=0)
+    done = {"rounds": 0, "evaluations": 0}
+    while done["rounds"] < REPAIR_ROUNDS:
+        todo = todo[~exact[todo[:, 0], todo[:, 1], todo[:, 2]]]
+        if not len(todo):
+            break
+        i, j, k = todo.T
+        g = todo + lo
+        values = _eval_keys(sdf_fn, (g[:, 0] * p + g[:, 1]) * p + g[:, 2], p, axis, chunk)
+        sub[i, j, k] = values
+        exact[i, j, k] = True
+        was = neg[i, j, k]
+        neg[i, j, k] = values < 0
+        done["rounds"] += 1
+        done["evaluations"] += len(todo)
+        # Only edges at a node whose sign flipped can have started crossing; their other ends
+        # are the next round's work where they are still fills.
+        flipped = todo[was != (values < 0)]
+        nb = (flipped[:, None, :] + _OFF6[None]).reshape(-1, 3)
+        home = np.repeat(flipped, len(_OFF6), axis=0)
+        ok = ((nb >= 0) & (nb < shape)).all(-1)
+        nb, home = nb[ok], home[ok]
+        cross = neg[nb[:, 0], nb[:, 1], nb[:, 2]] != neg[home[:, 0], home[:, 1], home[:, 2]]
+        todo = np.unique(nb[cross], axis=0) if cross.any() else nb[:0]
+    return done
 
 
 # ------------------------------------------------------------------------------------------------
