@@ -10,7 +10,10 @@ scalp) and the true orientation field at their midpoints, the share of strand po
 extracted hair volume (within one voxel) and inside the true one (within 3 mm; the others split
 into those inside the true head and those past the true hair), the share of strands entering
 the true head by more than 3 mm, and the ratio of each strand's length (past the rise) to the
-true strand traced from the same root (projected onto the true scalp) — the share within 20 %.
+true strand traced from the same root (projected onto the true scalp) and the same relative
+height in the hair (our rise over our volume's thickness there; the true strand keeps the level
+it starts on, so its length depends on that height) — the share within 20 %; and the same
+against a true strand started at the teacher's own random height (15–85 %), as first measured.
 And the orientation field the strands follow (carried from the hair surface into the volume),
 against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
@@ -88,6 +91,7 @@ def main() -> None:
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
+    from panohair.strands.grow import _exit_distance
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
@@ -137,10 +141,19 @@ def main() -> None:
             s = heads.head_sdf(r)
             (gr,) = torch.autograd.grad(s.sum(), r)
             roots = (r - (s / gr.pow(2).sum(-1).clamp_min(1e-9))[..., None] * gr).detach()
-        _, true_len = trace_strands(heads, roots, n_points=100)
+        # ... at the same relative height in the hair as ours (the rise over our volume's
+        # thickness along the root's normal, as grow_strands measured it), and, as first
+        # measured, at a random one (the teacher's own 15-85 % draw)
         ours = torch.from_numpy(g.lengths) - rise
+        normals = torch.from_numpy(g.roots.normals)
+        thick = _exit_distance(volume, torch.from_numpy(g.roots.positions), normals, reach=0.08)
+        frac = (rise / thick.clamp_min(1e-6)).clamp(0.0, 1.0)
+        _, true_len = trace_strands(heads, roots, n_points=100, fractions=frac[None])
         ratio = (ours / true_len[0].clamp_min(1e-6)).numpy()
         long_enough = true_len[0].numpy() > 0.02
+        _, true_len_random = trace_strands(heads, roots, n_points=100)
+        ratio_random = (ours / true_len_random[0].clamp_min(1e-6)).numpy()
+        long_random = true_len_random[0].numpy() > 0.02
         row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
                "angle_median_deg": round(float(ang.median()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
@@ -149,6 +162,8 @@ def main() -> None:
                "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
                "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
+               "length_ratio_median_random_depth": round(float(np.median(ratio_random[long_random])), 3),
+               "length_within_20pct_random_depth": round(float((np.abs(ratio_random[long_random] - 1) <= 0.2).mean()), 3),
                "seconds": {k: round(v, 2) for k, v in g.timings.items()},
                "optimisation_loss_first_last": [round(g.history[0]["loss"], 4), round(g.history[-1]["loss"], 4)]}
         rows.append(row)
@@ -171,7 +186,10 @@ def main() -> None:
           f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "
           f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
-          f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.0f} %")
+          f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.0f} % "
+          f"(the true strand started at our strand's relative height in the hair; at the teacher's own random "
+          f"height: {mean('length_ratio_median_random_depth'):.2f}, "
+          f"{100 * mean('length_within_20pct_random_depth'):.0f} %)")
 
 
 if __name__ == "__main__":

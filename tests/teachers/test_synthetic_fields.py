@@ -6,6 +6,7 @@ numbers that matter are printed (run with ``-s`` to see them).
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -367,3 +368,20 @@ def test_strands_stay_inside_and_follow_the_field():
     # strands grow downward overall (gravity) and long hair reaches well below the head
     assert (pts[1:, :, -1, 1] < pts[1:, :, 0, 1]).float().mean() > 0.9
     assert pts[1, :, -1, 1].min() < -0.25
+
+
+def test_strands_start_at_given_fractions_of_the_hair_thickness():
+    h = SyntheticHeads.from_seed([4])
+    roots = sample_scalp_roots(h, 40, torch.Generator().manual_seed(2))
+    frac = torch.linspace(0.1, 0.9, 40)[None]
+    pts, _ = trace_strands(h, roots, n_points=20, step=0.004, max_length=0.3, fractions=frac)
+    with torch.no_grad():
+        thick = -h.hair_sdf(roots)
+        _, g = h.head_sdf_grad(roots)
+    height = ((pts[:, :, 0] - roots) * torch.nn.functional.normalize(g, dim=-1)).sum(-1)
+    np.testing.assert_allclose(height.numpy(), (frac * thick.clamp_min(0)).numpy(), atol=1e-5)
+    # the start height decides the layer, hence the path: a different fraction, another strand
+    other, _ = trace_strands(h, roots, n_points=20, step=0.004, max_length=0.3, fractions=frac.flip(-1))
+    assert not torch.allclose(pts, other)
+    with pytest.raises(ValueError, match="fractions"):
+        trace_strands(h, roots, fractions=frac[:, :5])

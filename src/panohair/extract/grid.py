@@ -32,8 +32,9 @@ triangles as on the dense grid. A steeper field (L > 2·margin) is still refined
 which catches all but features thinner than a coarse cell that no coarse node sees; raise
 ``margin`` for such fields. The shipped student is such a field (its occupancy term steepens it:
 at its surface |∇s| has median 4.0, 95th percentile 18, ``benchmarks/hair_volume.py``); on it
-the sparse and dense grids give the same surface (seeds 1000 and 1004 at 512³,
-``benchmarks/extract_grid.py --shapes trained --seed S``).
+the sparse grid, repaired as below, gives the dense grid's surface (seeds 1000 and 1004 at 512³:
+the same vertices, no voxel with a different sign; ``benchmarks/extract_grid.py --shapes trained
+--seed S``).
 
 Repair (``repair=True``, the default). Past the assumption a cell beside the surface can stay
 unsplit, and its fill then sits at the end of a grid edge the surface crosses (on the shipped

@@ -92,7 +92,8 @@ def sample_scalp_roots(heads: SyntheticHeads, n_roots: int,
 def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 100,
                   step: float = 0.003, max_length: float = 1.0,
                   depth: tuple[float, float] = (0.15, 0.85),
-                  generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                  generator: torch.Generator | None = None,
+                  fractions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Grow the true strands from scalp roots.
 
     Args:
@@ -103,6 +104,8 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         max_length: longest strand.
         depth: range of the start height above the root as a fraction of the local hair thickness.
         generator: for the start heights (default: seeded with 0, deterministic).
+        fractions: (N, R) start heights as fractions of the local hair thickness, in place of
+            the random draw from ``depth`` (to compare with strands that started at known ones).
 
     Returns:
         points: (N, R, n_points, 3) at equal arclength; point 0 is the start inside the hair volume,
@@ -120,7 +123,12 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         _, g_head = heads.head_sdf_grad(roots)
         nrm = g_head / g_head.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         thick = (-heads.hair_sdf(roots)).clamp_min(0.0)
-        frac = depth[0] + (depth[1] - depth[0]) * torch.rand(n, r, generator=generator).to(roots)
+        if fractions is None:
+            frac = depth[0] + (depth[1] - depth[0]) * torch.rand(n, r, generator=generator).to(roots)
+        else:
+            if fractions.shape != (n, r):
+                raise ValueError(f"fractions must have shape {(n, r)}, got {tuple(fractions.shape)}")
+            frac = fractions.to(roots)
         p = roots + (frac * thick).unsqueeze(-1) * nrm
         s0 = heads.hair_sdf(p)  # the level each strand keeps
         n_steps = math.ceil(max_length / step)
