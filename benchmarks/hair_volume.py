@@ -126,11 +126,13 @@ def main() -> None:
                 grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
                 v, f = marching_cubes(grid, spec.bound)
                 evaluations, repaired = gstats["evaluations"], gstats["repair"]["evaluations"]
+                repair_s = gstats["repair"]["seconds"]
             else:
                 student_head = extract_head(setup.model, trigrid, spec)
                 grid, v, f = student_head.sdf, student_head.vertices, student_head.faces
                 evaluations = student_head.stats["grid_evaluations"]
                 repaired = student_head.stats["grid_repair_evaluations"]
+                repair_s = student_head.stats["grid_repair_seconds"]
             if args.labels == "truth":
                 with torch.no_grad():
                     lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
@@ -144,6 +146,7 @@ def main() -> None:
             vol = ex.volume
             evaluations = ex.head.stats["grid_evaluations"]
             repaired = ex.head.stats["grid_repair_evaluations"]
+            repair_s = ex.head.stats["grid_repair_seconds"]
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
             if args.scalp != "universal":
@@ -155,7 +158,7 @@ def main() -> None:
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
                "seconds": round(timings["total"], 3), "evaluations": int(evaluations),
-               "repair_evaluations": int(repaired),
+               "repair_evaluations": int(repaired), "repair_seconds": round(float(repair_s), 3),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -189,8 +192,10 @@ def main() -> None:
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
           f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
     rep = np.array([r["repair_evaluations"] for r in rows])
+    rep_s = np.array([r["repair_seconds"] for r in rows])
     print(f"sparse grid's crossing-edge repair: {int((rep > 0).sum())} of {len(rows)} seeds needed it, "
-          f"{int(rep.sum())} evaluations in all (max {int(rep.max())} on one seed)")
+          f"{int(rep.sum())} evaluations in all (max {int(rep.max())} on one seed); its time median "
+          f"{np.median(rep_s):.2f} s, max {rep_s.max():.2f} s (part of the SDF grid's)")
     if grads:
         g = np.concatenate(grads)
         q = np.percentile(g, [5, 50, 95])

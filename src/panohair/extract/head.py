@@ -109,14 +109,15 @@ def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, 
         grid, gstats = sparse_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk, progress=progress)
     else:
         grid = dense_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk)
-        gstats = {"evaluations": spec.resolution ** 3, "repair": {"evaluations": 0}}
+        gstats = {"evaluations": spec.resolution ** 3, "repair": {"evaluations": 0, "seconds": 0.0}}
     t1 = time.perf_counter()
     verts, faces = _marching_cubes_cropped(grid, spec)
     t2 = time.perf_counter()
     hair, orient = vertex_attributes(model, trigrid, verts)
     t3 = time.perf_counter()
     stats = {"grid_evaluations": int(gstats["evaluations"]),
-             "grid_repair_evaluations": int(gstats["repair"]["evaluations"]), "grid_seconds": t1 - t0,
+             "grid_repair_evaluations": int(gstats["repair"]["evaluations"]),
+             "grid_repair_seconds": float(gstats["repair"]["seconds"]), "grid_seconds": t1 - t0,
              "marching_cubes_seconds": t2 - t1, "attributes_seconds": t3 - t2,
              "vertices": len(verts), "faces": len(faces)}
     return HeadMesh(verts, faces, hair, orient, grid, spec, stats)
