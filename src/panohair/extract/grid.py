@@ -44,8 +44,9 @@ and its filled ends are evaluated; an end whose sign flips exposes its neighbour
 the next round checks, until no crossing edge has a filled end. Then every marching-cubes
 vertex is computed from two exact values, whatever the field's steepness; what no refinement
 rule can promise is a feature that no evaluated node sees at all. The check runs on the box of
-coarse cells that can hold inside voxels (every crossing edge has an inside end), about a tenth
-of the grid for a head.
+coarse cells that can hold inside voxels (every crossing edge has an inside end), widened by one
+coarse cell (a surface the repair uncovers beyond that stays as the refinement left it): about a
+tenth of the grid for a head.
 
 The lattices cover indices 0 … P − 1 with P = S·⌈(R − 1)/S⌉ + 1 ≥ R; nodes past R − 1 (at most
 S − 1 layers just outside +bound) are evaluated when a level needs them but never written out.
@@ -352,7 +353,7 @@ def sparse_sdf_grid(
     Returns (grid, stats): grid (R, R, R) float32 indexed [x, y, z], exact on every fine cell
     the surface crosses, elsewhere sign-correct with |value| ≥ one voxel (under the refinement
     rule's assumption; with ``repair``, for any field, both ends of every grid edge across which
-    the returned grid changes sign are exact); stats a dict with evaluations (sdf_fn points, the
+    the returned grid changes sign are exact, within the repair's box); stats a dict with evaluations (sdf_fn points, the
     repair's included), dense_equivalent (R³), ratio (dense/evaluations), seconds (total),
     seconds_per_level (list), levels (per level: stride, lattice, evaluations, cells_refined,
     seconds) and repair (rounds, evaluations, seconds; zeros without it).
@@ -390,10 +391,12 @@ def sparse_sdf_grid(
             cells = np.argwhere(flagged).astype(np.int64) * stride  # (K, 3) fine min corners
             _fill_coarse(out, cvals, stride, h)
             # An unflagged coarse cell keeps its corners' one sign, so inside voxels lie in flagged
-            # cells or in cells with a negative corner.
+            # cells or in cells with a negative corner; the repair's box is theirs, widened by a
+            # coarse cell so that the outer ends of edges leaving it, and the surface the repair
+            # uncovers there, are in it too.
             maybe = np.argwhere(flagged | (corners.min(-1) < 0))
             if len(maybe) and repair:
-                crop = (maybe.min(0) * stride, np.minimum((maybe.max(0) + 1) * stride + 1, r))
+                crop = (np.maximum(maybe.min(0) - 1, 0) * stride, np.minimum((maybe.max(0) + 2) * stride + 1, r))
                 # Which voxels of the crop hold evaluated values: the coarse nodes now, each
                 # level's new nodes as they come (the repair evaluates only the others).
                 exact = np.zeros(tuple(crop[1] - crop[0]), bool)
