@@ -19,8 +19,9 @@ against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
 and the strands' segments against that field at their midpoints (how closely growth follows it).
 
-Baseline in the same run: the optimisation stage alone against growth alone (how much of the time
-the NeuralHaircut-style refinement costs), and the angle before/after it.
+Baseline in the same run: the optimisation stage's time against growth's (how much the
+NeuralHaircut-style refinement costs), and the angles (to the true field and to the field they
+follow) of the same strands before it, grown again from the same roots.
 """
 
 from __future__ import annotations
@@ -91,7 +92,7 @@ def main() -> None:
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
-    from panohair.strands.grow import _exit_distance
+    from panohair.strands.grow import _exit_distance, grow_strands
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
@@ -122,6 +123,11 @@ def main() -> None:
         volume, surface = strand_fields(ex)
         fields, field = _field_angles(ex, volume, surface, heads, None if setup is None else setup.model, seed)
         ang, to_field = _angles(pts, rise, heads, field)
+        # the baseline: the same strands before the optimisation (growth is deterministic, so
+        # growing again from the same roots gives grow_from_extraction's first stage)
+        grown, _, _ = grow_strands(torch.from_numpy(g.roots.positions), torch.from_numpy(g.roots.normals),
+                                   volume, field, surface, n_points=pts.shape[1], seed=seed)
+        ang_grown, to_field_grown = _angles(grown, rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
         with torch.no_grad():
@@ -155,6 +161,8 @@ def main() -> None:
         ratio_random = (ours / true_len_random[0].clamp_min(1e-6)).numpy()
         long_random = true_len_random[0].numpy() > 0.02
         row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
+               "angle_before_optimisation_deg": round(float(ang_grown.mean()), 2),
+               "strands_to_their_field_before_optimisation_deg": round(float(to_field_grown.mean()), 2),
                "angle_median_deg": round(float(ang.median()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
                "outside_true_in_head": round(in_true_head, 4),
@@ -178,9 +186,11 @@ def main() -> None:
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
-          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (the field they follow, inside "
+          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (before the optimisation "
+          f"{mean('angle_before_optimisation_deg'):.1f}°; the field they follow, inside "
           f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
-          f"{mean('strands_to_their_field_deg'):.1f}°); points inside the extracted "
+          f"{mean('strands_to_their_field_deg'):.1f}°, before the optimisation "
+          f"{mean('strands_to_their_field_before_optimisation_deg'):.1f}°); points inside the extracted "
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} % "
           f"(outside it: {100 * mean('outside_true_in_head'):.1f} % inside the true head, "
           f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "
