@@ -1,5 +1,7 @@
 """Blender as the real client: our USD strands and PLY meshes imported by Blender (the `bpy` module,
-in its own venv .venv-blender because it bundles its own pxr), checked, and rendered once.
+in its own venv .venv-blender because it bundles its own pxr), checked, and rendered: the scene once
+with Workbench, and one wide strand with Cycles (which draws curves at their radius) to check that
+strand widths keep their size relative to the points.
 
 `make test-blender` creates the venv and runs these; without it they are skipped.
 """
