@@ -29,7 +29,8 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 # Blender as a Python module (~1 GB) in its own venv: it bundles its own pxr, which must not meet
-# usd-core in .venv. The tests marked `blender` import our exports into it and render (a Workbench PNG of the scene, a Cycles one of a wide strand).
+# usd-core in .venv. The tests marked `blender` import our exports into it and render them (a
+# Workbench PNG of the scene, a Cycles one of a wide strand).
 BLENDER_VENV ?= .venv-blender
 BPY_SPEC ?= bpy==5.0.1
 BLENDER_STAMP := $(BLENDER_VENV)/.installed
