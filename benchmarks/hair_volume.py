@@ -125,28 +125,26 @@ def main() -> None:
             if args.surface == "truth":
                 grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
                 v, f = marching_cubes(grid, spec.bound)
-                evaluations, repaired = gstats["evaluations"], gstats["repair"]["evaluations"]
-                repair_s = gstats["repair"]["seconds"]
+                # the keys extract_head's stats use, so that every branch is read alike below
+                grid_stats = {"grid_evaluations": gstats["evaluations"],
+                              "grid_repair_evaluations": gstats["repair"]["evaluations"],
+                              "grid_repair_seconds": gstats["repair"]["seconds"]}
             else:
                 student_head = extract_head(setup.model, trigrid, spec)
                 grid, v, f = student_head.sdf, student_head.vertices, student_head.faces
-                evaluations = student_head.stats["grid_evaluations"]
-                repaired = student_head.stats["grid_repair_evaluations"]
-                repair_s = student_head.stats["grid_repair_seconds"]
+                grid_stats = student_head.stats
             if args.labels == "truth":
                 with torch.no_grad():
                     lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
-            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, {"grid_evaluations": evaluations})
+            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, grid_stats)
             vol = hair_volume(head, procedural_scalp() if setup is None else setup.scalp)
             timings = {"total": time.perf_counter() - t0}
         else:
             ex, timings = extract_seed(setup, seed)
             vol = ex.volume
-            evaluations = ex.head.stats["grid_evaluations"]
-            repaired = ex.head.stats["grid_repair_evaluations"]
-            repair_s = ex.head.stats["grid_repair_seconds"]
+            grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
             if args.scalp != "universal":
@@ -157,8 +155,9 @@ def main() -> None:
         iou = float((occ & truth).sum() / union) if union else 0.0
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
-               "seconds": round(timings["total"], 3), "evaluations": int(evaluations),
-               "repair_evaluations": int(repaired), "repair_seconds": round(float(repair_s), 3),
+               "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
+               "repair_evaluations": int(grid_stats["grid_repair_evaluations"]),
+               "repair_seconds": round(float(grid_stats["grid_repair_seconds"]), 3),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
         rows.append(row)
         print(json.dumps(row), flush=True)

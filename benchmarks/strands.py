@@ -92,7 +92,7 @@ def main() -> None:
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
-    from panohair.strands.grow import _exit_distance, grow_strands
+    from panohair.strands.grow import hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
@@ -123,11 +123,10 @@ def main() -> None:
         volume, surface = strand_fields(ex)
         fields, field = _field_angles(ex, volume, surface, heads, None if setup is None else setup.model, seed)
         ang, to_field = _angles(pts, rise, heads, field)
-        # the baseline: the same strands before the optimisation (growth is deterministic, so
-        # growing again from the same roots gives grow_from_extraction's first stage)
-        grown, _, _ = grow_strands(torch.from_numpy(g.roots.positions), torch.from_numpy(g.roots.normals),
-                                   volume, field, surface, n_points=pts.shape[1], seed=seed)
-        ang_grown, to_field_grown = _angles(grown, rise, heads, field)
+        # the baseline: the same strands before the optimisation (the pipeline is deterministic,
+        # so without its iterations it gives the strands the optimisation started from)
+        grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0)
+        ang_grown, to_field_grown = _angles(torch.from_numpy(grown.points), rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
         with torch.no_grad():
@@ -151,8 +150,7 @@ def main() -> None:
         # thickness along the root's normal, as grow_strands measured it), and, as first
         # measured, at a random one (the teacher's own 15-85 % draw)
         ours = torch.from_numpy(g.lengths) - rise
-        normals = torch.from_numpy(g.roots.normals)
-        thick = _exit_distance(volume, torch.from_numpy(g.roots.positions), normals, reach=0.08)
+        thick = hair_thickness(volume, torch.from_numpy(g.roots.positions), torch.from_numpy(g.roots.normals))
         frac = (rise / thick.clamp_min(1e-6)).clamp(0.0, 1.0)
         _, true_len = trace_strands(heads, roots, n_points=100, fractions=frac[None])
         ratio = (ours / true_len[0].clamp_min(1e-6)).numpy()

@@ -253,8 +253,8 @@ def dense_sdf_grid(
 _OFF27 = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(27, 3).astype(np.int64)
 # Corner offsets of a unit cell (C order), also the 8 children's positions inside their parent.
 _OFF8 = np.stack(np.meshgrid(*[np.arange(2)] * 3, indexing="ij"), -1).reshape(8, 3).astype(np.int64)
-# _CHILD[c, k]: index into the 27 nodes of corner k of child c.
 _OFF6 = np.concatenate([np.eye(3, dtype=np.int64), -np.eye(3, dtype=np.int64)])  # edge neighbours
+# _CHILD[c, k]: index into the 27 nodes of corner k of child c.
 _CHILD = np.array([[int(np.dot(c + k, (9, 3, 1))) for k in _OFF8] for c in _OFF8], np.int64)
 
 
@@ -353,10 +353,11 @@ def sparse_sdf_grid(
     Returns (grid, stats): grid (R, R, R) float32 indexed [x, y, z], exact on every fine cell
     the surface crosses, elsewhere sign-correct with |value| ≥ one voxel (under the refinement
     rule's assumption; with ``repair``, for any field, both ends of every grid edge across which
-    the returned grid changes sign are exact, within the repair's box); stats a dict with evaluations (sdf_fn points, the
-    repair's included), dense_equivalent (R³), ratio (dense/evaluations), seconds (total),
-    seconds_per_level (list), levels (per level: stride, lattice, evaluations, cells_refined,
-    seconds) and repair (rounds, evaluations, seconds; zeros without it).
+    the returned grid changes sign are exact, within the repair's box); stats a dict with
+    evaluations (sdf_fn points, the repair's included), dense_equivalent (R³), ratio
+    (dense/evaluations), seconds (total), seconds_per_level (list), levels (per level: stride,
+    lattice, evaluations, cells_refined, seconds) and repair (rounds, evaluations, seconds;
+    zeros without it).
     """
     spec = GridSpec() if spec is None else spec
     chunk = _check_chunk(chunk)
@@ -515,10 +516,8 @@ def _repair_crossings(out: np.ndarray, lo: np.ndarray, exact: np.ndarray, p: int
         if bad.any():  # rarely: argwhere costs more than the test
             bad = np.argwhere(bad)
             ends += [bad, bad + np.eye(3, dtype=np.int64)[d]]
-    if not ends:
-        return {"rounds": 0, "evaluations": 0}
-    todo = np.unique(np.concatenate(ends), axis=0)
     done = {"rounds": 0, "evaluations": 0}
+    todo = np.unique(np.concatenate(ends), axis=0) if ends else np.zeros((0, 3), np.int64)
     while done["rounds"] < REPAIR_ROUNDS:
         todo = todo[~exact[todo[:, 0], todo[:, 1], todo[:, 2]]]
         if not len(todo):

@@ -161,7 +161,7 @@ def run(cfg: ExtractConfig) -> None:
     report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
               "scalp": {"model": result.scalp.name, "universal_fit": result.scalp.fit},
               "grid_evaluations": result.head.stats["grid_evaluations"],
-              "grid_repair_evaluations": result.head.stats.get("grid_repair_evaluations", 0),
+              "grid_repair_evaluations": result.head.stats["grid_repair_evaluations"],
               "timings_seconds": {k: round(v, 3) for k, v in timings.items()},
               "latent_to_hair_volume_seconds": round(latent_to_volume, 3), **counts}
     write_text(Path(cfg.out) / "report.json", json.dumps(report, indent=2) + "\n")

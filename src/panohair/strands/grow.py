@@ -56,8 +56,9 @@ def resample_polylines(poly: Tensor, n_points: int) -> tuple[Tensor, Tensor]:
     return p0 + w * (p1 - p0), length
 
 
-def _exit_distance(volume: GridField, roots: Tensor, normals: Tensor, reach: float) -> Tensor:
-    """Distance (R,) from each root along its normal to where it leaves the hair volume."""
+def hair_thickness(volume: GridField, roots: Tensor, normals: Tensor, reach: float = 0.08) -> Tensor:
+    """Distance (R,) from each root (R, 3) along its normal (R, 3) to where it leaves the hair
+    volume, looked for up to ``reach``: the thickness a strand's rise is a share of."""
     h = volume.spacing
     k = max(2, int(math.ceil(reach / h)))
     steps = h * torch.arange(1, k + 1, dtype=roots.dtype, device=roots.device)
@@ -85,7 +86,7 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     """
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)
-    thickness = _exit_distance(volume, roots, normals, reach=0.08)
+    thickness = hair_thickness(volume, roots, normals)
     frac = depth_range[0] + (depth_range[1] - depth_range[0]) * torch.rand(r, generator=g).to(roots)
     start = roots + (frac * thickness)[:, None] * normals
     keep_depth = surface(start) if surface is not None else None
