@@ -55,6 +55,7 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, model, out: Pat
     """PNG contact sheets (one row of ``views`` views each) in out/previews; returns their names."""
     from panohair.geometry.projection import with_legend
     from panohair.viewer.previews import (
+        mesh_splat,
         orientation_colours,
         preview_cameras,
         render_mesh,
@@ -69,18 +70,20 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, model, out: Pat
         rgb = model(ex.trigrid, torch.from_numpy(head.vertices)[None].to(ex.trigrid)).rgb[0].cpu().numpy()
     hair = head.hair >= 0.5
     mask_col = np.where(hair[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
-    sheets = {
-        "teacher.png": [teacher_imgs[i] for i in range(views)],
-        "student_views.png": [render_mesh(head.vertices, head.faces, c, resolution, colours=rgb) for c in cams],
-        "hair_mask.png": [render_mesh(head.vertices, head.faces, c, resolution, colours=mask_col) for c in cams],
-        "orientation.png": [with_legend(torch.from_numpy(render_mesh(
-            head.vertices, head.faces, c, resolution,
-            colours=orientation_colours(head.vertices, head.orientation, c, head.hair)))).numpy() for c in cams],
-        "head_mesh.png": [render_mesh(head.vertices, head.faces, c, resolution) for c in cams],
-        "hair_volume.png": [render_mesh(ex.volume.vertices, ex.volume.faces, c, resolution,
-                                        colours=np.tile(HAIR_COLOUR, (len(ex.volume.vertices), 1))) for c in cams],
-        "strands.png": [render_strands(grown.points, c, resolution, head=(ex.scalp.vertices, ex.scalp.faces)) for c in cams],
-    }
+    volume_col = np.tile(HAIR_COLOUR, (len(ex.volume.vertices), 1))
+    sheets: dict[str, list] = {name: [] for name in (
+        "teacher.png", "student_views.png", "hair_mask.png", "orientation.png", "head_mesh.png",
+        "hair_volume.png", "strands.png")}
+    for i, c in enumerate(cams):
+        sheets["teacher.png"].append(teacher_imgs[i])
+        drawn = mesh_splat(head.vertices, head.faces, c, resolution)  # one splat, four colourings
+        sheets["student_views.png"].append(drawn.image(rgb))
+        sheets["hair_mask.png"].append(drawn.image(mask_col))
+        sheets["orientation.png"].append(with_legend(torch.from_numpy(
+            drawn.image(orientation_colours(head.vertices, head.orientation, c, head.hair)))).numpy())
+        sheets["head_mesh.png"].append(drawn.image())
+        sheets["hair_volume.png"].append(render_mesh(ex.volume.vertices, ex.volume.faces, c, resolution, colours=volume_col))
+        sheets["strands.png"].append(render_strands(grown.points, c, resolution, head=(ex.scalp.vertices, ex.scalp.faces)))
     for name, tiles in sheets.items():
         save_png(folder / name, contact_sheet(tiles, views))
     return [f"previews/{n}" for n in sheets]

@@ -8,6 +8,8 @@ Lambert-shaded surface; strands are splatted as densely resampled polylines. Cam
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
@@ -19,7 +21,8 @@ from panohair.geometry.projection import (
     project_points,
 )
 
-__all__ = ["orientation_colours", "preview_cameras", "render_mesh", "render_strands", "splat"]
+__all__ = ["MeshSplat", "mesh_splat", "orientation_colours", "paint", "preview_cameras", "render_mesh", "render_strands",
+           "splat", "splat_owners"]
 
 BACKGROUND = 1.0
 LIGHT = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
@@ -30,56 +33,108 @@ def preview_cameras(views: int = 4, pitch: float = -0.15) -> torch.Tensor:
     return orbit_poses(views, pitch=pitch)
 
 
+def splat_owners(points: np.ndarray, camera: torch.Tensor, resolution: int, radius: int = 1) -> np.ndarray:
+    """For each pixel of an S × S image (S = resolution), the index of the nearest point of
+    points (M, 3) seen by camera (25,) whose (2·radius+1)² footprint covers it, or −1: (S·S,)
+    int64, row-major. Points behind the camera or whose own pixel is outside the image are
+    dropped; equal depths go to the lower index.
+
+    One depth sort, then a scatter-min of depth ranks per footprint offset (torch's
+    ``scatter_reduce``): a few times faster than ``np.minimum.at`` on depths followed by a second
+    pass to find the winner (``benchmarks/previews.py``), and exact by construction.
+    """
+    s = resolution
+    owner = np.full(s * s, -1, np.int64)
+    if len(points) == 0:
+        return owner
+    uv, z = project_points(torch.as_tensor(points, dtype=torch.float32)[None], camera[None].float(), s)
+    uv, z = uv[0], z[0]
+    px = torch.floor(uv).to(torch.int64)
+    ok = (z > 0) & torch.isfinite(uv).all(-1) & ((px >= 0) & (px < s)).all(-1)
+    idx = torch.nonzero(ok).squeeze(-1)
+    order = idx[torch.argsort(z[idx], stable=True)]  # nearest first; ties keep index order
+    px = px[order]
+    rank = torch.arange(len(order))
+    best = torch.full((s * s,), len(order), dtype=torch.int64)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            q = px + torch.tensor([dx, dy])
+            inside = ((q >= 0) & (q < s)).all(-1)
+            best.scatter_reduce_(0, q[inside, 1] * s + q[inside, 0], rank[inside], reduce="amin")
+    hit = best < len(order)
+    owner[hit.numpy()] = order[best[hit]].numpy()
+    return owner
+
+
+def paint(owner: np.ndarray, colours: np.ndarray, resolution: int, background: float = BACKGROUND) -> np.ndarray:
+    """(S, S, 3) float32 image: pixel i takes colours[owner[i]] (colours (M, 3)), the background
+    where owner is −1."""
+    img = np.full((resolution * resolution, 3), background, np.float32)
+    hit = owner >= 0
+    img[hit] = np.asarray(colours, np.float32)[owner[hit]]
+    return img.reshape(resolution, resolution, 3)
+
+
 def splat(points: np.ndarray, colours: np.ndarray, camera: torch.Tensor, resolution: int,
           radius: int = 1, background: float = BACKGROUND) -> np.ndarray:
     """Z-buffered splat of points (M, 3) with colours (M, 3) in [0, 1] seen by camera (25,):
     (S, S, 3) float image, nearest point wins each pixel of its (2·radius+1)² footprint."""
-    s = resolution
-    img = np.full((s * s, 3), background, np.float32)
-    if len(points) == 0:
+    return paint(splat_owners(points, camera, resolution, radius), colours, resolution, background)
+
+
+@dataclass
+class MeshSplat:
+    """A mesh splatted once for one camera, to be painted with any number of vertex colourings
+    (the previews draw the same head four ways).
+
+    owner (S·S,): per pixel, −1 or a sample index: k < len(vertex) is vertex ``vertex[k]`` (a
+    vertex facing the camera), k ≥ len(vertex) the centroid of face k − len(vertex) (face
+    centroids fill the gaps of coarse meshes); shade (V,) the Lambert factor per vertex.
+    """
+
+    owner: np.ndarray
+    vertex: np.ndarray
+    faces: np.ndarray
+    shade: np.ndarray
+    resolution: int
+
+    def image(self, colours: np.ndarray | None = None) -> np.ndarray:
+        """(S, S, 3): the mesh with per-vertex colours (V, 3) (default light grey), shaded; a face
+        centroid takes the mean of its vertices' shaded colours."""
+        s = self.resolution
+        img = np.full((s * s, 3), BACKGROUND, np.float32)
+        base = (np.full((len(self.shade), 3), 0.8, np.float32) if colours is None
+                else np.asarray(colours, np.float32))
+        lit = base * self.shade[:, None]
+        nv = len(self.vertex)
+        on_vertex = (self.owner >= 0) & (self.owner < nv)
+        on_face = self.owner >= nv
+        img[on_vertex] = lit[self.vertex[self.owner[on_vertex]]]
+        img[on_face] = lit[self.faces[self.owner[on_face] - nv]].mean(1)
         return img.reshape(s, s, 3)
-    uv, z = project_points(torch.as_tensor(points, dtype=torch.float32)[None], camera[None].float(), s)
-    uv, z = uv[0].numpy(), z[0].numpy()
-    px = np.floor(uv).astype(np.int64)
-    ok = (z > 0) & np.all((px >= 0) & (px < s), axis=1)
-    px, z, col = px[ok], z[ok], np.asarray(colours, np.float32)[ok]
-    depth = np.full(s * s, np.inf, np.float64)
-    owner = np.full(s * s, -1, np.int64)
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            q = px + np.array([dx, dy])
-            inside = np.all((q >= 0) & (q < s), axis=1)
-            flat = q[inside, 1] * s + q[inside, 0]
-            np.minimum.at(depth, flat, z[inside])
-    # second pass: each pixel takes the colour of a point at its minimum depth
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            q = px + np.array([dx, dy])
-            inside = np.all((q >= 0) & (q < s), axis=1)
-            idx = np.nonzero(inside)[0]
-            flat = q[inside, 1] * s + q[inside, 0]
-            win = z[idx] <= depth[flat] + 1e-6
-            owner[flat[win]] = idx[win]
-    hit = owner >= 0
-    img[hit] = col[owner[hit]]
-    return img.reshape(s, s, 3)
+
+
+def mesh_splat(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor, resolution: int = 256) -> MeshSplat:
+    """Splat a mesh (V, 3), (F, 3) for camera (25,): its facing vertices and all face centroids
+    with a 5 × 5 px footprint (see :class:`MeshSplat`)."""
+    faces = np.asarray(faces, np.int64)
+    if len(faces) == 0:
+        return MeshSplat(np.full(resolution * resolution, -1, np.int64), np.zeros(0, np.int64), faces,
+                         np.zeros(len(vertices)), resolution)
+    n = vertex_normals(vertices, faces)
+    eye = camera_centers(camera[None].float())[0].numpy()
+    view = eye - vertices
+    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
+    facing = np.nonzero((n * view).sum(1) > -0.05)[0]  # back faces of a closed mesh are hidden anyway
+    shade = 0.35 + 0.65 * np.clip(np.abs(n @ LIGHT), 0, 1)
+    pts = np.concatenate([vertices[facing], vertices[faces].mean(1)])
+    return MeshSplat(splat_owners(pts, camera, resolution, radius=2), facing, faces, shade, resolution)
 
 
 def render_mesh(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor, resolution: int = 256,
                 colours: np.ndarray | None = None) -> np.ndarray:
     """Lambert-shaded splat of a mesh (per-vertex colours, default light grey): (S, S, 3)."""
-    if len(faces) == 0:
-        return np.full((resolution, resolution, 3), BACKGROUND, np.float32)
-    n = vertex_normals(vertices, faces)
-    base = np.full((len(vertices), 3), 0.8, np.float32) if colours is None else np.asarray(colours, np.float32)
-    eye = camera_centers(camera[None].float())[0].numpy()
-    view = eye - vertices
-    view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
-    facing = (n * view).sum(1) > -0.05  # back faces of a closed mesh are hidden anyway
-    shade = 0.35 + 0.65 * np.clip(np.abs(n @ LIGHT), 0, 1)
-    pts = np.concatenate([vertices[facing], vertices[faces].mean(1)])
-    cols = np.concatenate([(base * shade[:, None])[facing], (base * shade[:, None])[faces].mean(1)])
-    return splat(pts, cols, camera, resolution, radius=2)
+    return mesh_splat(vertices, faces, camera, resolution).image(colours)
 
 
 def orientation_colours(vertices: np.ndarray, orientation: np.ndarray, camera: torch.Tensor,
