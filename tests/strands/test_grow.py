@@ -13,7 +13,7 @@ from panohair.extract.hair_surface import hair_surface
 from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.strands.fields import GridField, orientation_field
 from panohair.strands.grow import grow_strands, resample_polylines
-from panohair.strands.optimize import optimize_strands
+from panohair.strands.optimize import StrandLossWeights, optimize_strands, orientation_targets, strand_losses
 from panohair.strands.roots import sample_roots
 from panohair.volume.hair_volume import hair_volume
 from panohair.volume.scalp import ScalpModel
@@ -98,6 +98,36 @@ def test_optimisation_lowers_the_loss_and_keeps_roots(scene):
     torch.testing.assert_close(out[:, 0], pts[:, 0])
     rise = scene["rise"].numpy()
     assert _angles(out.numpy(), rise).mean() <= _angles(pts.numpy(), rise).mean() + 0.5
+
+
+@pytest.mark.parametrize("margin", [0.0, 0.004])
+def test_strand_losses_match_their_dense_formulas(scene, margin):
+    """The volume term samples the field with gradients only where it is positive; value and
+    gradient must equal relu(G_h + margin)² over every point, and the cosine the normalised one."""
+    w = StrandLossWeights(margin=margin)
+    pts = scene["strands"][:300].clone()
+    pts[:, 1:] += 0.01 * torch.randn(pts[:, 1:].shape, generator=torch.Generator().manual_seed(0))  # some outside
+    targets, near = orientation_targets(pts, scene["orient"], scene["surface"], w)
+    seg_length = (pts[:, 1:] - pts[:, :-1]).norm(dim=-1).mean(1)
+
+    def dense(p):
+        seg = p[:, 1:] - p[:, :-1]
+        g = scene["field"](p[:, 1:].reshape(-1, 3))
+        cos = torch.nn.functional.cosine_similarity(seg, targets, dim=-1).abs()
+        return {"volume": torch.relu(g + margin).pow(2).mean() / scene["field"].spacing ** 2,
+                "orientation": ((1 - cos) * near).sum() / near.sum()}
+
+    for name in ("volume", "orientation"):
+        a = pts.clone().requires_grad_(True)
+        b = pts.clone().requires_grad_(True)
+        ours = strand_losses(a, seg_length, scene["field"], targets, near, w)[name]
+        ref = dense(b)[name]
+        (ga,), (gb,) = torch.autograd.grad(ours, a), torch.autograd.grad(ref, b)
+        torch.testing.assert_close(ours, ref, rtol=1e-5, atol=1e-9)
+        torch.testing.assert_close(ga, gb, rtol=1e-4, atol=1e-7)
+        assert ga.abs().sum() > 0
+    with torch.no_grad():
+        assert (scene["field"](pts[:, 1:].reshape(-1, 3)) + margin > 0).float().mean() > 0.05
 
 
 def test_resample_polylines_is_equal_arclength():

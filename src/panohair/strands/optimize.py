@@ -49,14 +49,20 @@ def strand_losses(points: Tensor, seg_length: Tensor, volume: GridField, targets
     seg_length (R,), target directions targets (R, L − 1, 3) at the segments and the
     near-surface mask near (R, L − 1) (see :func:`orientation_targets`)."""
     seg = points[:, 1:] - points[:, :-1]
-    cos = F.cosine_similarity(seg, targets, dim=-1).abs()
+    seg_norm = seg.norm(dim=-1)
+    cos = (seg * targets).sum(-1).abs() / seg_norm.clamp_min(1e-12)  # targets are unit
     terms = {"orientation": ((1 - cos) * near).sum() / near.sum().clamp_min(1)}
-    g = volume(points[:, 1:].reshape(-1, 3))
-    terms["volume"] = F.relu(g + w.margin).pow(2).mean() / volume.spacing ** 2
+    flat = points[:, 1:].reshape(-1, 3)
+    with torch.no_grad():
+        outside = torch.nonzero(volume(flat) + w.margin > 0).squeeze(-1)
+    # relu(·)² has no value or gradient inside: differentiate the sampling only where it has
+    # (the backward through the grid sampler over every point was a third of an iteration)
+    g = volume(flat[outside])
+    terms["volume"] = F.relu(g + w.margin).pow(2).sum() / (flat.shape[0] * volume.spacing ** 2)
     ell = seg_length.clamp_min(1e-6)[:, None]
     bend = points[:, 2:] - 2 * points[:, 1:-1] + points[:, :-2]
     terms["smooth"] = (bend.pow(2).sum(-1) / ell ** 2).mean()
-    terms["length"] = (seg.norm(dim=-1) / ell - 1).pow(2).mean()
+    terms["length"] = (seg_norm / ell - 1).pow(2).mean()
     return terms
 
 
