@@ -12,6 +12,8 @@ from panohair.errors import InputError
 from panohair.extract.hair_surface import hair_surface
 from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.strands.fields import GridField, orientation_field
+from panohair.strands import grow
+from panohair.strands.fields import OrientationField
 from panohair.strands.grow import grow_strands, resample_polylines
 from panohair.strands.optimize import StrandLossWeights, optimize_strands, orientation_targets, strand_losses
 from panohair.strands.roots import sample_roots
@@ -128,6 +130,36 @@ def test_strand_losses_match_their_dense_formulas(scene, margin):
         assert ga.abs().sum() > 0
     with torch.no_grad():
         assert (scene["field"](pts[:, 1:].reshape(-1, 3)) + margin > 0).float().mean() > 0.05
+
+
+def test_a_strand_keeping_its_depth_crosses_a_ridge_of_the_distance(monkeypatch):
+    """A slab of hair 4 cm thick, lying along x, with a field tilted 8.5° toward its lower face:
+    strands started just above its middle plane keep their depth across the ridge of the distance
+    to the faces (|∇d| → 0 there) and run the slab's whole length; a Newton step taken on the
+    ridge throws them off within a centimetre."""
+    h, t = 0.005, 0.02
+    ax = [np.arange(-0.25, 0.2501, h), np.arange(-0.05, 0.0501, h), np.arange(-0.05, 0.0501, h)]
+    x, y, _ = np.meshgrid(*ax, indexing="ij")
+    origin = [a[0] for a in ax]
+    volume = GridField.from_numpy(np.maximum(np.abs(y) - t, np.abs(x) - 0.2), origin, h)
+    surface = GridField.from_numpy(np.clip(t - np.abs(y), 0, None), origin, h)
+    o = np.broadcast_to(np.array([1.0, 0.15, 0.0], np.float32) / np.hypot(1, 0.15), x.shape + (3,))
+    orient = OrientationField(torch.from_numpy(o.copy()), torch.tensor(origin, dtype=torch.float32), h)
+    n = 32
+    roots = torch.zeros(n, 3)
+    roots[:, 1], roots[:, 2] = -t, torch.linspace(-0.03, 0.03, n)
+    normals = torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3).contiguous()
+
+    def grow_slab():
+        pts, lengths, rise = grow_strands(roots, normals, volume, orient, surface, depth_range=(0.55, 0.55))
+        return pts, lengths - rise
+
+    pts, length = grow_slab()  # the growth hint sends them toward −x: 0.2 to the slab's end
+    assert (length > 0.19).all() and (pts[:, -1, 0] < -0.19).all()
+    along = pts[pts[..., 0] < -0.005]  # past the rise (which goes up at x = 0)
+    assert float((surface(along) - (t - 0.002)).abs().max()) < h
+    monkeypatch.setattr(grow, "RIDGE_GRADIENT", 0.0)
+    assert float(grow_slab()[1].median()) < 0.02
 
 
 def test_resample_polylines_is_equal_arclength():

@@ -4,7 +4,10 @@ Each strand starts at its root, rises along the scalp normal to a random depth i
 lies in layers), and integrates the line field with the midpoint rule at a fixed step, keeping its
 distance to the outer surface. The field has no sign, so the sign is taken from the strand's
 previous heading; the first heading uses the *growth hint* — away from the crown axis and down,
-the way hair falls (root → tip). After each step a point that left
+the way hair falls (root → tip). The depth is kept by one Newton step on the distance, skipped
+where |∇d| < :data:`RIDGE_GRADIENT` (a ridge, where two sheets of surface are equally far:
+there the step jumped and the strand stopped; skipping it took the strands on the exact teacher
+fields from 46 % to 49 % within 20 % of the true lengths). After each step a point that left
 the hair volume is pulled back along −∇G_h onto the volume's inner side (strands slide along the
 outer surface, as real hair lies under it); a strand stops when that fails to make progress (the
 tip of the hair: the volume ends there), when it turns by more than 60° in one step, or at
@@ -24,6 +27,9 @@ from torch import Tensor
 from panohair.strands.fields import GridField, OrientationField
 
 __all__ = ["grow_strands", "growth_hint", "resample_polylines"]
+
+RIDGE_GRADIENT = 0.7
+"""|∇d| below which a strand does not correct its depth (d: the distance to the outer surface)."""
 
 
 def growth_hint(points: Tensor, crown_axis_origin=(0.0, 0.05, -0.02)) -> Tensor:
@@ -109,7 +115,11 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
         if keep_depth is not None:
             d = surface(nxt) - keep_depth[idx]
             grad = surface.gradient(nxt)
-            nxt = nxt - (d / grad.pow(2).sum(-1).clamp_min(1e-6))[:, None] * grad
+            g2 = grad.pow(2).sum(-1)
+            # |∇d| well below 1 is a ridge of the distance (two sheets of surface equally far):
+            # a Newton step there jumps, so the strand keeps its heading instead
+            fix = torch.where(g2 > RIDGE_GRADIENT ** 2, d / g2.clamp_min(1e-6), torch.zeros_like(d))
+            nxt = nxt - fix[:, None] * grad
         gv = volume(nxt)
         out = gv > 0
         if out.any():
