@@ -70,3 +70,23 @@ def test_input_error_from_a_runner_is_one_line(monkeypatch, capsys):
 def test_one_line_condenses_tyro_boxes():
     box = "╭─ Value error ─╮\n│ Error parsing --seed: bad │\n│ ───── │\n│ more │\n╰───╯"
     assert _one_line(box) == "Error parsing --seed: bad"
+
+
+@pytest.mark.parametrize("command", [["generate", "--seed", "0"], ["extract", "--seed", "0"], ["grow", "--seed", "0"],
+                                     ["interpolate", "--seeds", "0", "1"]])
+def test_an_output_folder_that_cannot_be_made_fails_before_the_work(command, tmp_path, monkeypatch, capsys):
+    import panohair.extract.pipeline
+    import panohair.generate
+    import panohair.interpolate
+
+    def work(*args, **kwargs):
+        raise AssertionError("the work started before --out was checked")
+
+    for module in (panohair.extract.pipeline, panohair.generate, panohair.interpolate):
+        monkeypatch.setattr(module, "setup_extraction", work)
+    monkeypatch.setenv("PANOHAIR_PROGRESS", "0")
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert main([*command, "--out", str(blocker / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot create output folder" in err[0], err

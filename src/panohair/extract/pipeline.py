@@ -149,6 +149,7 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
 
 def run(cfg: ExtractConfig) -> None:
     """``panohair extract``."""
+    ensure_dir(Path(cfg.out))  # a bad --out fails before the work, not after it
     setup = setup_extraction(cfg, sparse=not cfg.dense)
     with progress_bar() as bar:
         task = bar.add_task("extract", total=2, status="extracting")

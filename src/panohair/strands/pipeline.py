@@ -124,11 +124,11 @@ def run(cfg) -> None:
         setup_extraction,
         write_extraction,
     )
-    from panohair.io.atomic import write_text
+    from panohair.io.atomic import ensure_dir, write_text
     from panohair.progress import progress_bar
 
     check_strand_options(cfg)
-
+    ensure_dir(Path(cfg.out))  # a bad --out fails before the work, not after it
     setup = setup_extraction(cfg)
     with progress_bar() as bar:
         task = bar.add_task("grow", total=3, status="extracting")
