@@ -102,6 +102,20 @@ def test_optimisation_lowers_the_loss_and_keeps_roots(scene):
     assert _angles(out.numpy(), rise).mean() <= _angles(pts.numpy(), rise).mean() + 0.5
 
 
+def test_optimisation_in_chunks_is_the_same_optimisation(scene):
+    """Strands do not interact and Adam is elementwise: chunks of 7 strands (the last one short)
+    give the strands and the loss history of one graph over all of them."""
+    pts = scene["strands"][:60]
+    one, h1 = optimize_strands(pts, scene["field"], scene["orient"], scene["surface"], iterations=12, chunk=10_000)
+    many, h2 = optimize_strands(pts, scene["field"], scene["orient"], scene["surface"], iterations=12, chunk=7)
+    torch.testing.assert_close(many, one, rtol=0, atol=1e-6)
+    for a, b in zip(h1, h2):
+        assert a.keys() == b.keys() and all(abs(a[k] - b[k]) <= 1e-5 * max(abs(a[k]), 1e-3) for k in a)
+    assert h1[-1]["loss"] < h1[0]["loss"]
+    empty, hist = optimize_strands(pts[:0], scene["field"], scene["orient"], scene["surface"])
+    assert empty.shape == (0, *pts.shape[1:]) and hist == []
+
+
 @pytest.mark.parametrize("margin", [0.0, 0.004])
 def test_strand_losses_match_their_dense_formulas(scene, margin):
     """The volume term samples the field with gradients only where it is positive; value and

@@ -44,25 +44,31 @@ class StrandLossWeights:
 
 
 def strand_losses(points: Tensor, seg_length: Tensor, volume: GridField, targets: Tensor, near: Tensor,
-                  w: StrandLossWeights) -> dict[str, Tensor]:
+                  w: StrandLossWeights, of: tuple[int, float] | None = None) -> dict[str, Tensor]:
     """Each term of L (module docstring) for strands points (R, L, 3) with target segment lengths
     seg_length (R,), target directions targets (R, L − 1, 3) at the segments and the
-    near-surface mask near (R, L − 1) (see :func:`orientation_targets`)."""
+    near-surface mask near (R, L − 1) (see :func:`orientation_targets`).
+
+    of: (strands, near segments) of the whole set when these R strands are one chunk of it: each
+    term is then this chunk's share of the whole set's mean, so the chunks' terms add up to it.
+    """
+    r, n = points.shape[:2]
+    strands, near_count = (r, float(near.sum())) if of is None else of
     seg = points[:, 1:] - points[:, :-1]
     seg_norm = seg.norm(dim=-1)
     cos = (seg * targets).sum(-1).abs() / seg_norm.clamp_min(1e-12)  # targets are unit
-    terms = {"orientation": ((1 - cos) * near).sum() / near.sum().clamp_min(1)}
+    terms = {"orientation": ((1 - cos) * near).sum() / max(near_count, 1.0)}
     flat = points[:, 1:].reshape(-1, 3)
     with torch.no_grad():
         outside = torch.nonzero(volume(flat) + w.margin > 0).squeeze(-1)
     # relu(·)² has no value or gradient inside: differentiate the sampling only where it has
     # (the backward through the grid sampler over every point was a third of an iteration)
     g = volume(flat[outside])
-    terms["volume"] = F.relu(g + w.margin).pow(2).sum() / (flat.shape[0] * volume.spacing ** 2)
+    terms["volume"] = F.relu(g + w.margin).pow(2).sum() / (strands * (n - 1) * volume.spacing ** 2)
     ell = seg_length.clamp_min(1e-6)[:, None]
     bend = points[:, 2:] - 2 * points[:, 1:-1] + points[:, :-2]
-    terms["smooth"] = (bend.pow(2).sum(-1) / ell ** 2).mean()
-    terms["length"] = (seg_norm / ell - 1).pow(2).mean()
+    terms["smooth"] = (bend.pow(2).sum(-1) / ell ** 2).sum() / (strands * max(n - 2, 1))
+    terms["length"] = (seg_norm / ell - 1).pow(2).sum() / (strands * (n - 1))
     return terms
 
 
@@ -84,7 +90,7 @@ def orientation_targets(points: Tensor, orientation: OrientationField, surface_d
 def optimize_strands(points: Tensor, volume: GridField, orientation: OrientationField,
                      surface_distance: GridField | None = None, iterations: int = 40, step_share: float = 0.01,
                      refresh: int = 10, weights: StrandLossWeights | None = None,
-                     progress=None) -> tuple[Tensor, list[dict]]:
+                     progress=None, chunk: int = 4096) -> tuple[Tensor, list[dict]]:
     """Optimised strands (R, L, 3) (root points unchanged) and the loss history per iteration.
 
     Adam moves each point by about ``step_share`` of its own strand's segment length per
@@ -96,28 +102,45 @@ def optimize_strands(points: Tensor, volume: GridField, orientation: Orientation
     seeds 1000–1004), the loss falling by 10–35 %; 0.03 also took the analytic hair cap's strands
     from 2.0° to 3.0° off its exact field (``tests/strands/test_grow.py``), so 0.01. The
     field's directions at the segments are re-read every ``refresh`` iterations (they change
-    slowly with the points).
+    slowly with the points). ``chunk``: strands per autograd graph (the memory of one step is
+    bounded by it; the result does not depend on it beyond rounding).
     """
     w = StrandLossWeights() if weights is None else weights
+    if points.shape[0] == 0:
+        return points.detach().clone(), []
     with torch.no_grad():
         seg_length = (points[:, 1:] - points[:, :-1]).norm(dim=-1).mean(1)
     root = points[:, :1].detach()
     start = points[:, 1:].detach()
     unit = seg_length.clamp_min(1e-6)[:, None, None]
-    shift = torch.zeros_like(start, requires_grad=True)
-    opt = torch.optim.Adam([shift], lr=step_share)
+    r = points.shape[0]
+    parts = [slice(i, min(i + chunk, r)) for i in range(0, r, max(chunk, 1))]
+    # One leaf per chunk: Adam is elementwise and strands do not interact, so this is the same
+    # optimisation as one tensor, with each chunk's graph built, used and freed in turn
+    shifts = [torch.zeros_like(start[p], requires_grad=True) for p in parts]
+    opt = torch.optim.Adam(shifts, lr=step_share)
+
+    def current() -> Tensor:
+        return torch.cat([root, torch.cat([start[p] + unit[p] * d for p, d in zip(parts, shifts)])], 1)
+
     history = []
     targets = near = None
     for it in range(iterations):
-        pts = torch.cat([root, start + unit * shift], 1)
         if it % max(refresh, 1) == 0:
-            targets, near = orientation_targets(pts.detach(), orientation, surface_distance, w)
-        terms = strand_losses(pts, seg_length, volume, targets, near, w)
-        loss = sum(getattr(w, k) * v for k, v in terms.items())
+            with torch.no_grad():
+                targets, near = orientation_targets(current(), orientation, surface_distance, w)
+            of = (r, float(near.sum()))
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        totals: dict[str, float] = {}
+        for p, shift in zip(parts, shifts):
+            pts = torch.cat([root[p], start[p] + unit[p] * shift], 1)
+            terms = strand_losses(pts, seg_length[p], volume, targets[p], near[p], w, of)
+            sum(getattr(w, k) * v for k, v in terms.items()).backward()
+            for k, v in terms.items():
+                totals[k] = totals.get(k, 0.0) + float(v.detach())
         opt.step()
-        history.append({k: float(v.detach()) for k, v in terms.items()} | {"loss": float(loss.detach())})
+        history.append(totals | {"loss": sum(getattr(w, k) * v for k, v in totals.items())})
         if progress is not None:
             progress(it + 1, iterations)
-    return torch.cat([root, (start + unit * shift).detach()], 1), history
+    with torch.no_grad():
+        return current(), history
