@@ -15,7 +15,7 @@ that a smoothness and a segment-length term do not. The strands' own terms keep 
 
 with ℓ each strand's length after growth / (L − 1), h the volume's voxel and the root p_0 fixed.
 G_h includes the head model (G_h = max(…, −s_head)), so "inside the volume" is also "outside the
-head". Adam on all points at once.
+head". Adam on all points at once (one autograd graph per chunk of strands).
 """
 
 from __future__ import annotations
@@ -44,16 +44,16 @@ class StrandLossWeights:
 
 
 def strand_losses(points: Tensor, seg_length: Tensor, volume: GridField, targets: Tensor, near: Tensor,
-                  w: StrandLossWeights, of: tuple[int, float] | None = None) -> dict[str, Tensor]:
+                  w: StrandLossWeights, whole: tuple[int, float] | None = None) -> dict[str, Tensor]:
     """Each term of L (module docstring) for strands points (R, L, 3) with target segment lengths
     seg_length (R,), target directions targets (R, L − 1, 3) at the segments and the
     near-surface mask near (R, L − 1) (see :func:`orientation_targets`).
 
-    of: (strands, near segments) of the whole set when these R strands are one chunk of it: each
+    whole: (strands, near segments) of the whole set when these R strands are one chunk of it: each
     term is then this chunk's share of the whole set's mean, so the chunks' terms add up to it.
     """
     r, n = points.shape[:2]
-    strands, near_count = (r, float(near.sum())) if of is None else of
+    strands, near_count = (r, float(near.sum())) if whole is None else whole
     seg = points[:, 1:] - points[:, :-1]
     seg_norm = seg.norm(dim=-1)
     cos = (seg * targets).sum(-1).abs() / seg_norm.clamp_min(1e-12)  # targets are unit
@@ -129,12 +129,12 @@ def optimize_strands(points: Tensor, volume: GridField, orientation: Orientation
         if it % max(refresh, 1) == 0:
             with torch.no_grad():
                 targets, near = orientation_targets(current(), orientation, surface_distance, w)
-            of = (r, float(near.sum()))
+            whole = (r, float(near.sum()))
         opt.zero_grad(set_to_none=True)
         totals: dict[str, float] = {}
         for p, shift in zip(parts, shifts):
             pts = torch.cat([root[p], start[p] + unit[p] * shift], 1)
-            terms = strand_losses(pts, seg_length[p], volume, targets[p], near[p], w, of)
+            terms = strand_losses(pts, seg_length[p], volume, targets[p], near[p], w, whole)
             sum(getattr(w, k) * v for k, v in terms.items()).backward()
             for k, v in terms.items():
                 totals[k] = totals.get(k, 0.0) + float(v.detach())
