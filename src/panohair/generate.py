@@ -99,7 +99,9 @@ def generate_latent(setup, z: torch.Tensor, out: Path, strands: int, points: int
 
     ex, timings = extract_z(setup, z)
     advance("strands")
-    grown = grow_from_extraction(ex, count=strands, n_points=points, seed=seed)
+    grown = grow_from_extraction(ex, count=strands, n_points=points, seed=seed,
+                                 progress=None if bar is None else
+                                 lambda i, n: bar[0].update(bar[1], status=f"strands: optimising {i}/{n}"))
     timings.update(grown.timings)
     advance("writing meshes and strands")
     t = time.perf_counter()

@@ -134,7 +134,8 @@ def run(cfg) -> None:
         task = bar.add_task("grow", total=3, status="extracting")
         ex, extract_timings = extract_seed(setup, cfg.seed)
         bar.update(task, completed=1, status="strands")
-        grown = grow_from_extraction(ex, count=cfg.strands, n_points=cfg.points, seed=cfg.seed)
+        grown = grow_from_extraction(ex, count=cfg.strands, n_points=cfg.points, seed=cfg.seed,
+                                     progress=lambda i, n: bar.update(task, status=f"strands: optimising {i}/{n}"))
         bar.update(task, completed=2, status="writing")
         counts = write_extraction(ex, cfg.out)
         files = write_strand_files(grown, cfg.out) if len(grown.points) else []
