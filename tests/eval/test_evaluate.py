@@ -62,3 +62,40 @@ def test_ablation_trains_and_tables_the_four_settings(tmp_path):
     # One shared warm-up (2 steps), then ablation_steps of each setting on top of it.
     assert saved.get("meta", saved)["step"] == 3
     assert (tmp_path / "ablation" / "warmup" / "checkpoint.json").exists()
+
+
+def test_first_entry_samples_pick_the_bracket_of_every_sample():
+    """Two spheres one behind the other plus a ray starting inside one: the SDF evaluated only up
+    to each ray's first entry gives find_surface the bracket, points and hits of all samples,
+    with fewer evaluations."""
+    import torch
+
+    from panohair.eval.evaluate import first_entry_samples
+    from panohair.geometry.cameras import orbit_poses
+    from panohair.render.rays import camera_rays
+    from panohair.render.surface import find_surface
+    from panohair.render.volume import stratified_depths
+
+    calls = []
+
+    def sdf(p):  # (1, M, 3) → (1, M): a sphere at the origin and a larger one behind it
+        calls.append(p.shape[1])
+        a = p.norm(dim=-1) - 0.2
+        b = (p - torch.tensor([0.0, 0.0, -0.5])).norm(dim=-1) - 0.3
+        return torch.minimum(a, b)
+
+    origins, dirs = camera_rays(orbit_poses(2), 24)
+    origins[1, :5] = torch.tensor([0.0, 0.0, -0.5])  # these rays start inside the far sphere
+    t = stratified_depths(2.25, 3.3, 64, origins.shape[:2], torch.Generator().manual_seed(0))
+    t[1, :5] = torch.linspace(0.0, 1.0, 64)
+    full = sdf((origins[:, :, None] + t[..., None] * dirs[:, :, None]).reshape(1, -1, 3)).reshape(t.shape)
+    n_full = calls.pop()
+    early = first_entry_samples(sdf, origins, dirs, t)
+    assert sum(calls) < 0.9 * n_full
+    fn = lambda p: sdf(p.reshape(1, -1, 3)).reshape(p.shape[:-1])  # noqa: E731
+    a = find_surface(fn, origins, dirs, t, sdf=full, refine_steps=4)
+    b = find_surface(fn, origins, dirs, t, sdf=early, refine_steps=4)
+    assert a.hit.any() and (~a.hit).any()
+    assert torch.equal(a.hit, b.hit) and torch.equal(a.points, b.points)
+    entered = ((full[..., :-1] > 0) & (full[..., 1:] <= 0)).any(-1)
+    assert torch.equal(early[~entered], full[~entered])  # rays that never enter: every sample

@@ -101,6 +101,32 @@ def _teacher_views(teacher, seed: int, cams: Tensor, resolution: int, cache: Pat
     return out
 
 
+def first_entry_samples(sdf_fn, origins: Tensor, dirs: Tensor, t: Tensor, block: int = 16) -> Tensor:
+    """The SDF (B, R, S) at depths t (B, R, S) along rays origins + t·dirs (B, R, 3) — sdf_fn maps
+    points (1, M, 3) to (1, M), one field for every ray, as a student over one tri-grid — as far as
+    the first entering pair (s_i > 0 ≥ s_{i+1}) needs: depths are evaluated a block at a time,
+    and a ray stops being evaluated once it has entered. The samples it skips are set to +1, which
+    cannot make an earlier entering pair, so :func:`panohair.render.surface.find_surface` on the
+    result picks the same bracket as on every sample (a head covers about a third of a view, and
+    its rays enter within the first third of the depths).
+    """
+    b, r, s = t.shape
+    out = torch.ones(b, r, s, dtype=t.dtype, device=t.device)
+    active = torch.ones(b, r, dtype=torch.bool, device=t.device)
+    for k0 in range(0, s, block):
+        k1 = min(k0 + block, s)
+        bi, ri = torch.nonzero(active, as_tuple=True)
+        if len(bi) == 0:
+            break
+        tt = t[bi, ri, k0:k1]  # (A, K)
+        pts = origins[bi, ri][:, None] + tt[..., None] * dirs[bi, ri][:, None]
+        out[bi, ri, k0:k1] = sdf_fn(pts.reshape(1, -1, 3)).reshape(-1, k1 - k0)
+        seen = out[..., :k1]
+        entered = ((seen[..., :-1] > 0) & (seen[..., 1:] <= 0)).any(-1)
+        active = active & ~entered
+    return out
+
+
 @torch.no_grad()
 def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int, samples: int = 64,
                   refine_steps: int = 4, chunk: int = 16384) -> dict[str, Tensor]:
@@ -109,7 +135,8 @@ def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int
     The surface is the first sign change of the student's SDF over ``samples`` evenly spaced
     depths in PanoHead's ray range, refined by ``refine_steps`` false-position steps
     (render/surface.find_surface) — only the SDF head runs along the rays, which is what makes this
-    several times cheaper than a volume render. Returns hit (V, S²), points (V, S², 3),
+    several times cheaper than a volume render, and a ray's depths past its first entry are not
+    evaluated (:func:`first_entry_samples`). Returns hit (V, S²), points (V, S², 3),
     hair_prob (V, S²), orientation (V, S², 3), normal (V, S², 3); the tri-grid (1, …) is shared.
     """
     v = cams.shape[0]
@@ -118,7 +145,8 @@ def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int
     hits, points = [], []
     for o, d in zip(origins.split(chunk, 1), dirs.split(chunk, 1)):
         t = stratified_depths(2.25, 3.3, samples, o.shape[:2], None, o.device, o.dtype)
-        surf = find_surface(lambda p: model.sdf(tg, p), o, d, t, refine_steps=refine_steps)
+        sdf = first_entry_samples(lambda p: model.sdf(trigrid, p), o, d, t)
+        surf = find_surface(lambda p: model.sdf(tg, p), o, d, t, sdf=sdf, refine_steps=refine_steps)
         hits.append(surf.hit)
         points.append(surf.points)
     hit, pts = torch.cat(hits, 1), torch.cat(points, 1)
