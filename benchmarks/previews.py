@@ -5,7 +5,7 @@
 The shipped student's head of ``--seed`` at 512³ and 10,000 strands (as ``make demo``), then:
 ``write_previews`` end to end (teacher renders included), and one view's splats — the head mesh
 (its facing vertices and face centroids, 5 × 5 px footprints) and the strands (densified
-polylines over the scalp, 3 × 3 px) — by :func:`panohair.viewer.previews.splat_owners` against
+polylines over the scalp mesh, 3 × 3 px), sampled as the previews sample them — by :func:`panohair.viewer.previews.splat_owners` against
 the baseline measured in the same run: a z-buffer by ``np.minimum.at`` on depths and a second
 pass that hands each pixel to a point at its minimum depth (the previews' first implementation,
 kept here). Also printed: the share of pixels on which the two pick points of different colour
@@ -71,11 +71,10 @@ def main() -> None:
     args = ap.parse_args()
 
     from panohair.config import HeadOptions
-    from panohair.extract.mesh import vertex_normals
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.generate import write_previews
     from panohair.strands.pipeline import grow_from_extraction
-    from panohair.viewer.previews import LIGHT, preview_cameras, splat
+    from panohair.viewer.previews import mesh_samples, preview_cameras, splat, strand_samples
 
     setup = setup_extraction(HeadOptions(resolution=512))
     ex, _ = extract_seed(setup, args.seed)
@@ -86,17 +85,11 @@ def main() -> None:
     camera = preview_cameras(4)[1]
     s = args.resolution
 
-    # the head as render_mesh samples it (vertices and face centroids, grey Lambert shading)
-    v, f = ex.head.vertices, ex.head.faces
-    shade = 0.35 + 0.65 * np.clip(np.abs(vertex_normals(v, f) @ LIGHT), 0, 1)
-    head_pts = np.concatenate([v, v[f].mean(1)])
-    head_col = np.repeat(np.concatenate([shade, shade[f].mean(1)])[:, None], 3, 1)
-    # the strands as render_strands samples them (4 per segment of 4000 strands, the scalp under them)
-    pts = grown.points[np.random.default_rng(0).choice(len(grown.points), 4000, replace=False)]
-    t = np.linspace(0, 1, 4, endpoint=False)[None, None, :, None]
-    strand_pts = np.concatenate([(pts[:, :-1, None] * (1 - t) + pts[:, 1:, None] * t).reshape(-1, 3),
-                                 ex.scalp.vertices])
-    strand_col = np.random.default_rng(1).uniform(0, 1, (len(strand_pts), 3)).astype(np.float32)
+    # the head and the strands as render_mesh and render_strands sample them (grey head)
+    head_pts, facing, shade = mesh_samples(ex.head.vertices, ex.head.faces, camera)
+    lit = np.repeat(0.8 * shade[:, None], 3, 1)
+    head_col = np.concatenate([lit[facing], lit[ex.head.faces].mean(1)])
+    strand_pts, strand_col = strand_samples(grown.points, camera, head=(ex.scalp.vertices, ex.scalp.faces))
 
     for name, p, c, radius in (("head mesh", head_pts, head_col, 2), ("strands", strand_pts, strand_col, 1)):
         ours_s, ours = best_of(lambda: splat(p, c, camera, s, radius), args.repeat)

@@ -121,9 +121,9 @@ def first_entry_samples(sdf_fn, origins: Tensor, dirs: Tensor, t: Tensor, block:
         tt = t[bi, ri, k0:k1]  # (A, K)
         pts = origins[bi, ri][:, None] + tt[..., None] * dirs[bi, ri][:, None]
         out[bi, ri, k0:k1] = sdf_fn(pts.reshape(1, -1, 3)).reshape(-1, k1 - k0)
-        seen = out[..., :k1]
-        entered = ((seen[..., :-1] > 0) & (seen[..., 1:] <= 0)).any(-1)
-        active = active & ~entered
+        # the active rays have not entered before sample k0 − 1: only the new pairs can
+        new = out[..., max(k0 - 1, 0):k1]
+        active = active & ~((new[..., :-1] > 0) & (new[..., 1:] <= 0)).any(-1)
     return out
 
 

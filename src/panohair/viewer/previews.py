@@ -21,8 +21,8 @@ from panohair.geometry.projection import (
     project_points,
 )
 
-__all__ = ["MeshSplat", "mesh_splat", "orientation_colours", "paint", "preview_cameras", "render_mesh", "render_strands",
-           "splat", "splat_owners"]
+__all__ = ["MeshSplat", "mesh_samples", "mesh_splat", "orientation_colours", "paint", "preview_cameras", "render_mesh",
+           "render_strands", "splat", "splat_owners", "strand_samples"]
 
 BACKGROUND = 1.0
 LIGHT = np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])
@@ -114,20 +114,27 @@ class MeshSplat:
         return img.reshape(s, s, 3)
 
 
-def mesh_splat(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor, resolution: int = 256) -> MeshSplat:
-    """Splat a mesh (V, 3), (F, 3) for camera (25,): its facing vertices and all face centroids
-    with a 5 × 5 px footprint (see :class:`MeshSplat`)."""
-    faces = np.asarray(faces, np.int64)
-    if len(faces) == 0:
-        return MeshSplat(np.full(resolution * resolution, -1, np.int64), np.zeros(0, np.int64), faces,
-                         np.zeros(len(vertices)), resolution)
+def mesh_samples(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a mesh (V, 3), (F, 3) is drawn from for camera (25,): sample points (K + F, 3) — its
+    vertices facing the camera, then every face centroid —, the facing vertices' indices (K,) and
+    the Lambert factor per vertex (V,)."""
     n = vertex_normals(vertices, faces)
     eye = camera_centers(camera[None].float())[0].numpy()
     view = eye - vertices
     view /= np.maximum(np.linalg.norm(view, axis=1, keepdims=True), 1e-12)
     facing = np.nonzero((n * view).sum(1) > -0.05)[0]  # back faces of a closed mesh are hidden anyway
     shade = 0.35 + 0.65 * np.clip(np.abs(n @ LIGHT), 0, 1)
-    pts = np.concatenate([vertices[facing], vertices[faces].mean(1)])
+    return np.concatenate([vertices[facing], vertices[faces].mean(1)]), facing, shade
+
+
+def mesh_splat(vertices: np.ndarray, faces: np.ndarray, camera: torch.Tensor, resolution: int = 256) -> MeshSplat:
+    """Splat a mesh (V, 3), (F, 3) for camera (25,): its :func:`mesh_samples` with a 5 × 5 px
+    footprint (see :class:`MeshSplat`)."""
+    faces = np.asarray(faces, np.int64)
+    if len(faces) == 0:
+        return MeshSplat(np.full(resolution * resolution, -1, np.int64), np.zeros(0, np.int64), faces,
+                         np.zeros(len(vertices)), resolution)
+    pts, facing, shade = mesh_samples(vertices, faces, camera)
     return MeshSplat(splat_owners(pts, camera, resolution, radius=2), facing, faces, shade, resolution)
 
 
@@ -149,11 +156,11 @@ def orientation_colours(vertices: np.ndarray, orientation: np.ndarray, camera: t
     return rgb
 
 
-def render_strands(points: np.ndarray, camera: torch.Tensor, resolution: int = 256,
-                   head: tuple[np.ndarray, np.ndarray] | None = None, max_strands: int = 4000,
-                   seed: int = 0) -> np.ndarray:
-    """Strands (R, L, 3) as polylines coloured by their projected direction, over an optional
-    head mesh (vertices, faces) drawn in grey: (S, S, 3)."""
+def strand_samples(points: np.ndarray, camera: torch.Tensor, head: tuple[np.ndarray, np.ndarray] | None = None,
+                   max_strands: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """What :func:`render_strands` splats: points (M, 3) and colours (M, 3) — up to
+    ``max_strands`` of the strands (R, L, 3), 4 samples per segment coloured by its projected
+    direction, then the optional head mesh's vertices and face centroids in grey."""
     rng = np.random.default_rng(seed)
     if len(points) > max_strands:
         points = points[rng.choice(len(points), max_strands, replace=False)]
@@ -174,4 +181,13 @@ def render_strands(points: np.ndarray, camera: torch.Tensor, resolution: int = 2
         hc = np.concatenate([np.repeat(shade[:, None], 3, 1), np.repeat(shade[f].mean(1)[:, None], 3, 1)])
         pts = np.concatenate([pts, hv])
         colours = np.concatenate([colours, hc.astype(np.float32)])
+    return pts, colours
+
+
+def render_strands(points: np.ndarray, camera: torch.Tensor, resolution: int = 256,
+                   head: tuple[np.ndarray, np.ndarray] | None = None, max_strands: int = 4000,
+                   seed: int = 0) -> np.ndarray:
+    """Strands (R, L, 3) as polylines coloured by their projected direction, over an optional
+    head mesh (vertices, faces) drawn in grey: (S, S, 3)."""
+    pts, colours = strand_samples(points, camera, head, max_strands, seed)
     return splat(pts, colours, camera, resolution, radius=1)
