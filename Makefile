@@ -63,6 +63,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/teacher_fidelity.py --seeds 1000-1002 --views 2
 	$(PY) benchmarks/train_speed.py --steps 3
 	$(PY) benchmarks/previews.py --repeat 1
+	$(PY) benchmarks/surface_error.py
 
 clean-venv:
 	rm -rf $(VENV)
