@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch.optim.adam import adam
 
 from panohair.strands.fields import GridField, OrientationField
 
@@ -87,6 +88,36 @@ def orientation_targets(points: Tensor, orientation: OrientationField, surface_d
     return o, near
 
 
+class FunctionalAdam:
+    """torch's Adam (defaults: betas (0.9, 0.999), eps 1e-8, no weight decay) through its functional
+    form ``torch.optim.adam.adam``: the same arithmetic as ``torch.optim.Adam`` on CPU (its
+    single-tensor path), to the bit, without the optimizer class, whose first construction in a
+    process imports ``torch._dynamo`` (1.5 s of a 30 s ``generate``, measured). params: leaf
+    tensors; their ``.grad`` is read by :meth:`step` (None: that tensor is skipped)."""
+
+    def __init__(self, params: list[Tensor], lr: float):
+        self.params, self.lr = list(params), float(lr)
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.steps = [torch.zeros((), dtype=torch.float32) for _ in self.params]
+
+    def zero_grad(self) -> None:
+        for p in self.params:
+            p.grad = None
+
+    @torch.no_grad()
+    def step(self) -> None:
+        live = [i for i, p in enumerate(self.params) if p.grad is not None]
+
+        def pick(tensors: list[Tensor]) -> list[Tensor]:
+            return [tensors[i] for i in live]
+
+        adam(pick(self.params), [self.params[i].grad for i in live], pick(self.exp_avg), pick(self.exp_avg_sq),
+             [], pick(self.steps), foreach=False, capturable=False, differentiable=False, fused=None,
+             grad_scale=None, found_inf=None, has_complex=False, amsgrad=False, beta1=0.9, beta2=0.999,
+             lr=self.lr, weight_decay=0.0, eps=1e-8, maximize=False)
+
+
 def optimize_strands(points: Tensor, volume: GridField, orientation: OrientationField,
                      surface_distance: GridField | None = None, iterations: int = 40, step_share: float = 0.01,
                      refresh: int = 10, weights: StrandLossWeights | None = None,
@@ -118,7 +149,7 @@ def optimize_strands(points: Tensor, volume: GridField, orientation: Orientation
     # One leaf per chunk: Adam is elementwise and strands do not interact, so this is the same
     # optimisation as one tensor, with each chunk's graph built, used and freed in turn
     shifts = [torch.zeros_like(start[p], requires_grad=True) for p in parts]
-    opt = torch.optim.Adam(shifts, lr=step_share)
+    opt = FunctionalAdam(shifts, lr=step_share)
 
     def current() -> Tensor:
         return torch.cat([root, torch.cat([start[p] + unit[p] * d for p, d in zip(parts, shifts)])], 1)
@@ -130,7 +161,7 @@ def optimize_strands(points: Tensor, volume: GridField, orientation: Orientation
             with torch.no_grad():
                 targets, near = orientation_targets(current(), orientation, surface_distance, w)
             whole = (r, float(near.sum()))
-        opt.zero_grad(set_to_none=True)
+        opt.zero_grad()
         totals: dict[str, float] = {}
         for p, shift in zip(parts, shifts):
             pts = torch.cat([root[p], start[p] + unit[p] * shift], 1)
