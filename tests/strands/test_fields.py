@@ -1,9 +1,10 @@
 """panohair.strands.fields.surface_distance: a distance whatever the steepness of the field."""
 
 import numpy as np
+import torch
 
 from panohair.extract.mesh import grid_axis
-from panohair.strands.fields import surface_distance
+from panohair.strands.fields import OrientationField, surface_distance
 
 
 def test_surface_distance_is_the_distance_to_the_zero_set_for_any_gradient():
@@ -24,3 +25,36 @@ def test_surface_distance_is_the_distance_to_the_zero_set_for_any_gradient():
 def test_surface_distance_without_a_surface_is_the_lattice_diagonal():
     d = surface_distance(np.ones((4, 5, 6), np.float32), 0.1)
     assert np.allclose(d, 0.1 * np.sqrt(4**2 + 5**2 + 6**2))
+
+
+def _orientation_one_corner_at_a_time(field: OrientationField, points, reference):
+    """The sampling as first written: each corner gathered and added in turn (the reference)."""
+    dims = torch.tensor(field.vectors.shape[:3])
+    f = (points - field.origin) / field.spacing
+    f = torch.minimum(f.clamp_min(0), (dims - 1).to(f))
+    i0 = torch.minimum(f.floor().long(), dims - 2).clamp_min(0)
+    w = f - i0.to(f)
+    out = torch.zeros_like(points)
+    for corner in range(8):
+        o = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
+        idx = i0 + o
+        v = field.vectors[idx[:, 0], idx[:, 1], idx[:, 2]]
+        sign = torch.where((v * reference).sum(-1, keepdim=True) < 0, -1.0, 1.0)
+        out = out + torch.prod(torch.where(o.bool(), w, 1 - w), dim=-1, keepdim=True) * sign * v
+    empty = out.norm(dim=-1, keepdim=True) < 1e-6
+    return torch.nn.functional.normalize(torch.where(empty, reference, out), dim=-1, eps=1e-12)
+
+
+def test_orientation_sampling_is_the_corner_by_corner_interpolation_to_the_bit():
+    """Random sign-arbitrary line vectors with an empty region, points inside, on the border and
+    outside the lattice: the gathered sampling equals the one-corner-at-a-time sum exactly, and
+    agrees in sign with the reference."""
+    g = torch.Generator().manual_seed(3)
+    vectors = torch.nn.functional.normalize(torch.randn(7, 5, 6, 3, generator=g), dim=-1)
+    vectors[:2, :2] = 0.0  # off the band: no direction
+    field = OrientationField(vectors, torch.tensor([0.1, -0.2, 0.3]), 0.05)
+    points = field.origin + torch.rand(3000, 3, generator=g) * torch.tensor([0.4, 0.3, 0.35]) - 0.05
+    reference = torch.randn(3000, 3, generator=g)
+    got = field(points, reference)
+    assert torch.equal(got, _orientation_one_corner_at_a_time(field, points, reference))
+    assert ((got * reference).sum(-1) >= -1e-6).all()

@@ -65,6 +65,10 @@ class GridField:
         return torch.stack(cols, -1)
 
 
+_CORNER_BITS = torch.tensor([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)])
+"""(8, 3) the lattice offsets of a cell's corners, corner c = (c₂, c₁, c₀) in binary."""
+
+
 @dataclass
 class OrientationField:
     """Unit line directions vectors (X, Y, Z, 3) on a lattice (sign arbitrary per node)."""
@@ -74,20 +78,25 @@ class OrientationField:
     spacing: float
 
     def __call__(self, points: Tensor, reference: Tensor) -> Tensor:
-        """Directions (M, 3) at points (M, 3), signed to agree with reference (M, 3)."""
+        """Directions (M, 3) at points (M, 3), signed to agree with reference (M, 3).
+
+        The eight corners are gathered at once from the flattened lattice and summed in corner
+        order (the same rounding as one corner at a time, which cost twice as long in growth)."""
         dims = torch.tensor(self.vectors.shape[:3], device=points.device)
         f = (points - self.origin.to(points)) / self.spacing
         f = torch.minimum(f.clamp_min(0), (dims - 1).to(f))
         i0 = torch.minimum(f.floor().long(), dims - 2).clamp_min(0)
         w = f - i0.to(f)
+        bits = _CORNER_BITS.to(points.device)  # (8, 3)
+        strides = torch.tensor([dims[1] * dims[2], dims[2], 1], device=points.device)
+        flat = ((i0 * strides).sum(-1)[:, None] + (bits * strides).sum(-1)).reshape(-1)
+        v = self.vectors.reshape(-1, 3)[flat].reshape(-1, 8, 3).to(points)
+        sign = torch.where((v * reference[:, None]).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(points)
+        wt = torch.prod(torch.where(bits.bool(), w[:, None], 1 - w[:, None]), dim=-1, keepdim=True)
+        terms = wt * sign * v
         out = torch.zeros_like(points)
         for corner in range(8):
-            o = torch.tensor([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1], device=points.device)
-            idx = i0 + o
-            v = self.vectors[idx[:, 0], idx[:, 1], idx[:, 2]].to(points)
-            sign = torch.where((v * reference).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(points)
-            wt = torch.prod(torch.where(o.bool(), w, 1 - w), dim=-1, keepdim=True)
-            out = out + wt * sign * v
+            out = out + terms[:, corner]
         # Off the field's band every corner is zero: keep going straight.
         empty = out.norm(dim=-1, keepdim=True) < 1e-6
         return F.normalize(torch.where(empty, reference, out), dim=-1, eps=1e-12)
