@@ -53,14 +53,17 @@ def splat_owners(points: np.ndarray, camera: torch.Tensor, resolution: int, radi
     ok = (z > 0) & torch.isfinite(uv).all(-1) & ((px >= 0) & (px < s)).all(-1)
     idx = torch.nonzero(ok).squeeze(-1)
     order = idx[torch.argsort(z[idx], stable=True)]  # nearest first; ties keep index order
-    px = px[order]
+    col, row = px[order, 0], px[order, 1]
+    pixel = row * s + col
     rank = torch.arange(len(order))
-    best = torch.full((s * s,), len(order), dtype=torch.int64)
+    # One spare bin past the image takes the footprint pixels that fall off it, so that every
+    # offset scatters all points (no boolean gathers, which were most of the time).
+    best = torch.full((s * s + 1,), len(order), dtype=torch.int64)
     for dy in range(-radius, radius + 1):
         for dx in range(-radius, radius + 1):
-            q = px + torch.tensor([dx, dy])
-            inside = ((q >= 0) & (q < s)).all(-1)
-            best.scatter_reduce_(0, q[inside, 1] * s + q[inside, 0], rank[inside], reduce="amin")
+            inside = (col + dx >= 0) & (col + dx < s) & (row + dy >= 0) & (row + dy < s)
+            best.scatter_reduce_(0, torch.where(inside, pixel + (dy * s + dx), s * s), rank, reduce="amin")
+    best = best[:-1]
     hit = best < len(order)
     owner[hit.numpy()] = order[best[hit]].numpy()
     return owner
