@@ -40,7 +40,7 @@ from panohair.eval.evaluate import load_student, parse_seeds
 from panohair.io.strands import PANOHEAD_METERS_PER_UNIT
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.teachers.synthetic.teacher import SyntheticTeacher
-from panohair.train.trainer import OCCUPANCY_BOX, near_surface_points, teacher_inside
+from panohair.train.trainer import box_points, near_surface_points, teacher_inside
 
 MM = PANOHEAD_METERS_PER_UNIT * 1e3
 LABEL_BETA = 0.01
@@ -50,13 +50,9 @@ CLIP = 0.02 / PANOHEAD_METERS_PER_UNIT
 """The SDF targets' clip (2 cm in world units): far from the surface only the sign matters."""
 
 
-def box_points(count: int, generator: torch.Generator) -> torch.Tensor:
-    return (torch.rand(1, count, 3, generator=generator) * 2 - 1) * OCCUPANCY_BOX
-
-
 def true_surface_points(teacher, z: torch.Tensor, count: int, generator: torch.Generator) -> torch.Tensor:
     """(1, count, 3) points on the teacher's surface (bisected crossings, no scatter)."""
-    box = box_points(4 * count, generator)
+    box = box_points(1, 4 * count, generator, "cpu")
     inside = teacher_inside(teacher, z, box, LABEL_BETA)
     return near_surface_points(teacher, z, box, inside, count, LABEL_BETA, generator, sigma=0.0)
 
@@ -118,7 +114,7 @@ def fit_sdf(model, teacher, seeds: list[int], iterations: int, fresh: bool, per_
         loss = 0.0
         for i in torch.randperm(len(pool), generator=g)[:per_step].tolist():
             z, trigrid = pool[i]
-            box = box_points(points, g)
+            box = box_points(1, points, g, "cpu")
             inside = teacher_inside(teacher, z, box, LABEL_BETA)
             near = near_surface_points(teacher, z, box, inside, points, LABEL_BETA, g)
             x = torch.cat([box, near], dim=1)

@@ -11,9 +11,8 @@ from _hair_cap import sphere_scalp as _sphere_scalp
 from panohair.errors import InputError
 from panohair.extract.hair_surface import hair_surface
 from panohair.extract.mesh import grid_axis, marching_cubes
-from panohair.strands.fields import GridField, orientation_field
 from panohair.strands import grow
-from panohair.strands.fields import OrientationField
+from panohair.strands.fields import GridField, OrientationField, orientation_field
 from panohair.strands.grow import grow_strands, resample_polylines
 from panohair.strands.optimize import StrandLossWeights, optimize_strands, orientation_targets, strand_losses
 from panohair.strands.roots import sample_roots

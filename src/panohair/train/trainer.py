@@ -200,7 +200,8 @@ def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: T
     return occupancy_bce(model.sdf(trigrid, torch.cat(parts, dim=1)), torch.cat(labels, dim=1).float())
 
 
-def _box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
+def box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
+    """(n_lat, count, 3) points uniform in the occupancy term's cube [−OCCUPANCY_BOX, OCCUPANCY_BOX]³."""
     return (torch.rand(n_lat, count, 3, generator=generator) * 2 - 1).to(device) * OCCUPANCY_BOX
 
 
@@ -210,7 +211,7 @@ def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins:
     rendered rays' samples and ``near_surface`` points around the teacher's surface.
     origins, dirs: (B, R, 3); out: the student's RenderOutput."""
     n_lat = z.shape[0]
-    box = _box_points(n_lat, OCCUPANCY_POINTS, generator, trigrid.device)
+    box = box_points(n_lat, OCCUPANCY_POINTS, generator, trigrid.device)
     ts = out.t_samples.detach().reshape(n_lat, -1)
     pick = torch.randint(0, ts.shape[1], (n_lat, OCCUPANCY_POINTS), generator=generator).to(trigrid.device)
     ray = (pick // out.t_samples.shape[-1])[..., None].expand(-1, -1, 3)
@@ -237,7 +238,7 @@ def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator:
     0.69.
     """
     beta = float(model.sdf2dens.beta.detach())
-    points = _box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
+    points = box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
     terms = {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta, near_surface, generator)}
     _, grad = model.sdf_and_normal(trigrid, points[:, :WARMUP_EIKONAL_POINTS], create_graph=True)
     terms["eikonal"] = eikonal_loss(grad.reshape(-1, 3))
