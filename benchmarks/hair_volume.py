@@ -5,9 +5,9 @@
 
 For each seed: the synthetic teacher's tri-grid, the student's SDF on the sparse grid, marching
 cubes, labels and orientations at the vertices, the hair surface and the hair volume (the same
-stages as ``panohair extract``, timed per stage). The volume's voxels are compared with the true
-hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and the mesh is checked
-watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
+stages as ``panohair extract``, timed per stage, the head model's shrink under the hair
+included). The volume's voxels are compared with the true hair volume {hair_sdf < 0} ∖ head on
+the same voxels (volumetric IoU), and the mesh is checked watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
 labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
 on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
 student's errors costs the IoU); ``--scalp truth`` replaces the universal fit's head model by the
@@ -106,6 +106,7 @@ def main() -> None:
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.hair_volume import hair_volume
+    from panohair.volume.under_hair import fit_under_hair
 
     seeds = parse_seeds(args.seeds)
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
@@ -139,23 +140,25 @@ def main() -> None:
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
             head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, grid_stats)
-            vol = hair_volume(head, procedural_scalp() if setup is None else setup.scalp)
+            scalp = fit_under_hair(procedural_scalp() if setup is None else setup.scalp, head)
+            vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
         else:
             ex, timings = extract_seed(setup, seed)
-            vol = ex.volume
+            vol, scalp = ex.volume, ex.scalp
             grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
             if args.scalp != "universal":
-                vol = hair_volume(ex.head, _diagnostic_scalp(args.scalp, heads, ex.head))
+                scalp = _diagnostic_scalp(args.scalp, heads, ex.head)
+                vol = hair_volume(ex.head, scalp)
         occ = vol.occupancy()
         truth = _truth_occupancy(heads, vol) if occ.size else np.zeros(0, bool)
         union = (occ | truth).sum()
         iou = float((occ & truth).sum() / union) if union else 0.0
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
-               "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
+               "shrink": round(scalp.shrink, 4), "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
                "repair_evaluations": int(grid_stats["grid_repair_evaluations"]),
                "repair_seconds": round(float(grid_stats["grid_repair_seconds"]), 3),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
@@ -192,6 +195,10 @@ def main() -> None:
           f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
     rep = np.array([r["repair_evaluations"] for r in rows])
     rep_s = np.array([r["repair_seconds"] for r in rows])
+    shrunk = np.array([r["shrink"] for r in rows])
+    if args.scalp == "universal" and (shrunk < 1).any():
+        print(f"the head model shrunk under the hair (volume.under_hair) on {int((shrunk < 1).sum())} of {len(rows)} "
+              f"seeds, by {shrunk.min():.3f}-{shrunk[shrunk < 1].max():.3f}")
     print(f"sparse grid's crossing-edge repair: {int((rep > 0).sum())} of {len(rows)} seeds needed it, "
           f"{int(rep.sum())} evaluations in all (max {int(rep.max())} on one seed); its time median "
           f"{np.median(rep_s):.2f} s, max {rep_s.max():.2f} s (part of the SDF grid's)")

@@ -98,6 +98,7 @@ def main() -> None:
     from panohair.teachers.synthetic.strands import trace_strands
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.scalp import procedural_scalp
+    from panohair.volume.under_hair import fit_under_hair
 
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     spec = GridSpec(args.resolution, 0.75)
@@ -111,7 +112,7 @@ def main() -> None:
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
             head = HeadMesh(v, f, lab, ori, grid, spec)
-            scalp = procedural_scalp()
+            scalp = fit_under_hair(procedural_scalp(), head)
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)

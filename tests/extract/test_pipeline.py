@@ -30,8 +30,10 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     vv, vf, _ = read_ply(out / "hair_volume.ply")
     report = json.loads((out / "report.json").read_text())
     assert report["hair_volume"]["faces"] == len(vf)
+    assert 0.75 <= report["scalp"]["shrink_under_hair"] <= 1.0
     assert len(vf) and is_watertight(vf) and is_manifold(vf, len(vv))
-    for stage in ("trigrid", "sdf_grid", "marching_cubes", "vertex_attributes", "hair_surface", "hair_volume"):
+    for stage in ("trigrid", "sdf_grid", "marching_cubes", "vertex_attributes", "hair_surface", "scalp_fit",
+                  "hair_volume"):
         assert stage in report["timings_seconds"]
     assert not list(out.glob("*.tmp*"))  # nothing half-written left behind
 

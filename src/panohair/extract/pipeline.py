@@ -3,7 +3,8 @@
 Stages (each timed in the report): the teacher's tri-grid for z; the student's SDF on the
 extraction grid (sparse coarse-to-fine by default); marching cubes; hair labels and orientations
 at the vertices; the hair's outer surface; the scalp model (procedural, or a FLAME file) placed by
-the universal fit; the extruded, head-subtracted hair volume. ``panohair extract`` runs them and
+the universal fit (shrunk where the hair's surface shows it too big: :mod:`panohair.volume.under_hair`);
+the extruded, head-subtracted hair volume. ``panohair extract`` runs them and
 writes the three PLYs; ``panohair generate`` reuses :func:`extract_latent` and goes on to strands.
 """
 
@@ -30,6 +31,7 @@ from panohair.progress import progress_bar
 from panohair.student.model import Student
 from panohair.volume.hair_volume import HairVolume, hair_volume
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
+from panohair.volume.under_hair import fit_under_hair
 
 __all__ = ["Extraction", "extract_latent", "run", "scalp_model", "write_extraction"]
 
@@ -67,6 +69,9 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     t = time.perf_counter()
     hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     timings["hair_surface"] = time.perf_counter() - t
+    t = time.perf_counter()
+    scalp = fit_under_hair(scalp, head)
+    timings["scalp_fit"] = time.perf_counter() - t
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
     timings["hair_volume"] = time.perf_counter() - t
@@ -160,7 +165,8 @@ def run(cfg: ExtractConfig) -> None:
     latent_to_volume = sum(timings.values())
     timings = {"setup": setup.seconds, **timings}
     report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
-              "scalp": {"model": result.scalp.name, "universal_fit": result.scalp.fit},
+              "scalp": {"model": result.scalp.name, "universal_fit": result.scalp.fit,
+                        "shrink_under_hair": result.scalp.shrink},
               "grid_evaluations": result.head.stats["grid_evaluations"],
               "grid_repair_evaluations": result.head.stats["grid_repair_evaluations"],
               "timings_seconds": {k: round(v, 3) for k, v in timings.items()},

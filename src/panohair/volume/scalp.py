@@ -28,7 +28,7 @@ the FLAME masks file's ``scalp`` region when given, else the faces above the pro
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -72,7 +72,9 @@ class ScalpModel:
     uv: (V, 2) float32 in [-1, 1]² (meaningful on scalp vertices; NaN elsewhere); head_sdf: maps
     world points (M, 3) float32 to signed distances (M,) (negative inside the head solid);
     name: where it came from ("procedural" or the FLAME file); fit: {"scale": s, "translation":
-    [x, y, z]} — the universal fit that placed it.
+    [x, y, z]} — the universal fit that placed it; centre: (3,) world position of the cranium
+    centre (the template origin under the universal fit), which :meth:`scaled` keeps fixed;
+    shrink: the factor :meth:`scaled` applied after the fit (1: the universal fit alone).
     """
 
     vertices: np.ndarray
@@ -82,6 +84,24 @@ class ScalpModel:
     head_sdf: SDFNp
     name: str
     fit: dict = field(default_factory=dict)
+    centre: tuple[float, float, float] = UNIVERSAL_FIT[1]
+    shrink: float = 1.0
+
+    def scaled(self, k: float) -> ScalpModel:
+        """The same head scaled by k ∈ (0, 1] about :attr:`centre` (vertices and SDF alike:
+        head_sdf'(x) = k · head_sdf(c + (x − c) / k)); UVs and masks unchanged."""
+        if not (np.isfinite(k) and 0 < k <= 1):
+            raise InputError(f"a head model's shrink factor must lie in (0, 1], got {k!r}")
+        if k == 1:
+            return self
+        c = np.asarray(self.centre, np.float32)
+        inner = self.head_sdf
+
+        def sdf(points: np.ndarray) -> np.ndarray:
+            return (k * inner((c + (np.asarray(points, np.float32) - c) / k).astype(np.float32))).astype(np.float32)
+
+        return replace(self, vertices=(c + k * (self.vertices - c)).astype(np.float32), head_sdf=sdf,
+                       shrink=self.shrink * k)
 
     @property
     def scalp_vertex_mask(self) -> np.ndarray:
@@ -173,7 +193,8 @@ def procedural_scalp(fit: tuple[float, tuple[float, float, float]] = UNIVERSAL_F
     world = (verts * scale + np.asarray(translation, np.float32)).astype(np.float32)
     uv = polar_uv(world, _vertex_mask(faces, scalp, len(world)), translation)
     return ScalpModel(world, faces, scalp, uv, _numpy_sdf(_world_sdf(scale, translation)), "procedural",
-                      {"scale": float(scale), "translation": [float(v) for v in translation]})
+                      {"scale": float(scale), "translation": [float(v) for v in translation]},
+                      centre=tuple(float(v) for v in translation))
 
 
 def _vertex_mask(faces: np.ndarray, face_mask: np.ndarray, n: int) -> np.ndarray:
@@ -282,7 +303,8 @@ def flame_scalp(path, masks_path=None, fit: tuple[float, tuple[float, float, flo
     The neutral template is placed by ``fit`` (default: :func:`derive_flame_fit`, a universal fit,
     the same for every head). The scalp is the masks file's ``scalp`` region when ``masks_path``
     (FLAME_masks.pkl) is given, else the faces above the procedural template's hairline. The head
-    solid's SDF is voxelised at ``spacing`` (the neck and eye openings are capped first).
+    solid's SDF is voxelised at ``spacing`` (the neck and eye openings are capped first). Its
+    cranium centre is the procedural template's under :data:`UNIVERSAL_FIT`, onto which it is fitted.
     """
     from panohair.volume.flame import load_flame, load_flame_masks
     from panohair.volume.voxelize import close_boundary_loops, mesh_signed_distance
