@@ -198,7 +198,7 @@ def main() -> None:
     shrunk = np.array([r["shrink"] for r in rows])
     if args.scalp == "universal" and (shrunk < 1).any():
         print(f"the head model shrunk under the hair (volume.under_hair) on {int((shrunk < 1).sum())} of {len(rows)} "
-              f"seeds, by {shrunk.min():.3f}-{shrunk[shrunk < 1].max():.3f}")
+              f"seeds, by {shrunk.min():.4f}-{shrunk[shrunk < 1].max():.4f}")
     print(f"sparse grid's crossing-edge repair: {int((rep > 0).sum())} of {len(rows)} seeds needed it, "
           f"{int(rep.sum())} evaluations in all (max {int(rep.max())} on one seed); its time median "
           f"{np.median(rep_s):.2f} s, max {rep_s.max():.2f} s (part of the SDF grid's)")
