@@ -85,6 +85,10 @@ def main() -> None:
                     help="whose hair labels its vertices get")
     ap.add_argument("--scalp", choices=("universal", "truth", "skin-fit"), default="universal",
                     help="the head model the volume is cut with (truth, skin-fit: diagnostics)")
+    ap.add_argument("--min-thickness", type=float, default=None,
+                    help="volume.under_hair's min_thickness (world units; default its MIN_HAIR_THICKNESS)")
+    ap.add_argument("--shallow-share", type=float, default=None,
+                    help="volume.under_hair's share (default its SHALLOW_SHARE; 1: the universal fit unshrunk)")
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the per-seed rows here")
     ap.add_argument("--no-dense-baseline", action="store_true")
@@ -106,7 +110,14 @@ def main() -> None:
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.hair_volume import hair_volume
-    from panohair.volume.under_hair import fit_under_hair
+    from panohair.volume import under_hair
+
+    fit_args = {"min_thickness": under_hair.MIN_HAIR_THICKNESS if args.min_thickness is None else args.min_thickness,
+                "share": under_hair.SHALLOW_SHARE if args.shallow_share is None else args.shallow_share}
+    refit = args.min_thickness is not None or args.shallow_share is not None
+
+    def fit_under_hair(scalp, head):
+        return under_hair.fit_under_hair(scalp, head, **fit_args)
 
     seeds = parse_seeds(args.seeds)
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
@@ -146,6 +157,9 @@ def main() -> None:
         else:
             ex, timings = extract_seed(setup, seed)
             vol, scalp = ex.volume, ex.scalp
+            if refit and args.scalp == "universal":
+                scalp = fit_under_hair(setup.scalp, ex.head)
+                vol = hair_volume(ex.head, scalp)
             grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
