@@ -6,9 +6,10 @@
 For each seed: the synthetic teacher's tri-grid, the student's SDF on the sparse grid, marching
 cubes, labels and orientations at the vertices, the hair surface and the hair volume (the same
 stages as ``panohair extract``, timed per stage, the head model's shrink under the hair
-included). The volume's voxels are compared with the true hair volume {hair_sdf < 0} ∖ head on
-the same voxels (volumetric IoU), and the mesh is checked watertight and manifold. ``--truth-fields`` replaces the student by the teacher's exact SDF and
-labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
+included; ``--min-thickness`` and ``--shallow-share`` set that shrink). The volume's voxels are
+compared with the true hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and
+the mesh is checked watertight and manifold. ``--truth-fields`` replaces the student by the
+teacher's exact SDF and labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
 on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
 student's errors costs the IoU); ``--scalp truth`` replaces the universal fit's head model by the
 seed's true head and ``--scalp skin-fit`` fits the template to the student's skin vertices per
@@ -110,17 +111,13 @@ def main() -> None:
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.hair_volume import hair_volume
-    from panohair.volume import under_hair
+    from panohair.volume.under_hair import fit_under_hair
 
-    fit_args = {"min_thickness": under_hair.MIN_HAIR_THICKNESS if args.min_thickness is None else args.min_thickness,
-                "share": under_hair.SHALLOW_SHARE if args.shallow_share is None else args.shallow_share}
-    refit = args.min_thickness is not None or args.shallow_share is not None
-
-    def fit_under_hair(scalp, head):
-        return under_hair.fit_under_hair(scalp, head, **fit_args)
-
+    fit_args = {k: v for k, v in (("min_thickness", args.min_thickness), ("share", args.shallow_share)) if v is not None}
     seeds = parse_seeds(args.seeds)
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
+    if setup is not None:
+        setup = replace(setup, under_hair=fit_args)
     spec = GridSpec(args.resolution, 0.75)
     rows, grads = [], []
     for seed in seeds:
@@ -151,15 +148,12 @@ def main() -> None:
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
             head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, grid_stats)
-            scalp = fit_under_hair(procedural_scalp() if setup is None else setup.scalp, head)
+            scalp = fit_under_hair(procedural_scalp() if setup is None else setup.scalp, head, **fit_args)
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
         else:
             ex, timings = extract_seed(setup, seed)
             vol, scalp = ex.volume, ex.scalp
-            if refit and args.scalp == "universal":
-                scalp = fit_under_hair(setup.scalp, ex.head)
-                vol = hair_volume(ex.head, scalp)
             grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
@@ -189,7 +183,8 @@ def main() -> None:
             dense_s, dense_evals = time.perf_counter() - t0, args.resolution ** 3
             sparse_s = rows[0]["seconds"]
         else:
-            dense_setup = setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint), sparse=False)
+            dense_setup = replace(setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint),
+                                                   sparse=False), under_hair=fit_args)
             _, dt = extract_seed(dense_setup, seeds[0])
             dense_s, dense_evals = sum(dt.values()), args.resolution ** 3
             sparse_s = rows[0]["seconds"]

@@ -5,7 +5,7 @@ import torch
 
 from panohair.extract.grid import GridSpec, dense_sdf_grid
 from panohair.extract.head import HeadMesh
-from panohair.extract.mesh import marching_cubes
+from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.volume.scalp import ScalpModel
 
 R, T, Y0 = 0.2, 0.03, 0.05  # head radius, hair thickness, the cap's lower edge
@@ -35,3 +35,13 @@ def sphere_scalp(radius: float = R) -> ScalpModel:
     empty = np.zeros((0, 3))
     return ScalpModel(empty.astype(np.float32), empty.astype(np.int64), np.zeros(0, bool),
                       np.zeros((0, 2), np.float32), sdf, "sphere")
+
+
+def sphere_scalp_mesh(radius: float = R) -> ScalpModel:
+    """A meshed sphere head model about the origin (its centre), its scalp the faces above the
+    cap's lower edge (marching cubes at 64³ over ±0.3: radius < 0.3)."""
+    ax = grid_axis(64, 0.3)
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    v, f = marching_cubes(np.sqrt(x * x + y * y + z * z) - radius, 0.3)
+    return ScalpModel(v, f, v[f].mean(1)[:, 1] > Y0, np.zeros((len(v), 2), np.float32),
+                      sphere_scalp(radius).head_sdf, "sphere", centre=(0.0, 0.0, 0.0))

@@ -7,17 +7,16 @@ import torch
 from _hair_cap import Y0, R, T
 from _hair_cap import analytic_head as _analytic_head
 from _hair_cap import sphere_scalp as _sphere_scalp
+from _hair_cap import sphere_scalp_mesh
 
 from panohair.errors import InputError
 from panohair.extract.hair_surface import hair_surface
-from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.strands import grow
 from panohair.strands.fields import GridField, OrientationField, orientation_field
 from panohair.strands.grow import grow_strands, resample_polylines
 from panohair.strands.optimize import StrandLossWeights, optimize_strands, orientation_targets, strand_losses
 from panohair.strands.roots import sample_roots
 from panohair.volume.hair_volume import hair_volume
-from panohair.volume.scalp import ScalpModel
 
 
 def meridian(p: np.ndarray) -> np.ndarray:
@@ -36,11 +35,7 @@ def scene():
     surf = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     field = GridField.from_numpy(vol.field, vol.origin, vol.spacing)
     orient = orientation_field(surf.vertices, surf.orientation, field)
-    ax = grid_axis(64, 0.3)
-    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
-    sv, sf = marching_cubes(np.sqrt(x * x + y * y + z * z) - R, 0.3)
-    scalp = ScalpModel(sv, sf, sv[sf].mean(1)[:, 1] > Y0, np.zeros((len(sv), 2), np.float32),
-                       _sphere_scalp().head_sdf, "sphere")
+    scalp = sphere_scalp_mesh()
     roots = sample_roots(scalp, field, 1500, seed=0)
     surface = GridField.from_numpy(np.abs(head.sdf), -np.full(3, head.spec.bound), head.spec.spacing)
     strands, lengths, rise = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals),

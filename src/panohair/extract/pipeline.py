@@ -60,8 +60,10 @@ def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> S
 
 
 def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: GridSpec | None = None,
-                   sparse: bool = True, depth: float = 0.08, progress=None) -> Extraction:
-    """All extraction stages for one tri-grid (1, 3, C, D, H, W)."""
+                   sparse: bool = True, depth: float = 0.08, progress=None,
+                   under_hair: dict | None = None) -> Extraction:
+    """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``under_hair``: keyword
+    arguments of :func:`fit_under_hair` other than its defaults."""
     timings: dict[str, float] = {}
     head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
     timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
@@ -70,7 +72,7 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     timings["hair_surface"] = time.perf_counter() - t
     t = time.perf_counter()
-    scalp = fit_under_hair(scalp, head)
+    scalp = fit_under_hair(scalp, head, **(under_hair or {}))
     timings["scalp_fit"] = time.perf_counter() - t
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
@@ -101,7 +103,8 @@ def write_extraction(result: Extraction, out: Path) -> dict:
 
 @dataclass
 class ExtractionSetup:
-    """What every extraction of a run shares: the student, the teacher, the scalp model, the grid."""
+    """What every extraction of a run shares: the student, the teacher, the scalp model, the grid;
+    under_hair: :func:`fit_under_hair`'s settings other than its defaults (for benchmarks)."""
 
     model: Student
     teacher: object
@@ -111,6 +114,7 @@ class ExtractionSetup:
     sparse: bool
     device: torch.device
     seconds: float
+    under_hair: dict = field(default_factory=dict)
 
 
 def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
@@ -147,7 +151,8 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     with torch.no_grad():
         trigrid = setup.teacher.trigrid(z)
     t_trigrid = time.perf_counter() - t
-    result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth)
+    result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth,
+                            under_hair=setup.under_hair)
     result.z = z
     return result, {"trigrid": t_trigrid, **result.timings}
 
