@@ -169,6 +169,9 @@ class EvalConfig:
     """Training seed of the ablation runs."""
     ablation_steps_per_latent: int = 1
     """--steps-per-latent of the ablation runs (3 gives 1.9× the steps per hour on a CPU)."""
+    merge: tuple[Path, ...] = ()
+    """metrics.json files of eval runs over disjoint seeds (same checkpoint, views, resolution):
+    pool their per-seed rows into one table in --out instead of evaluating."""
     device: str = "cpu"
     """Torch device."""
 

@@ -35,6 +35,54 @@ def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
     assert (tmp_path / "a" / "metrics.md").read_text().startswith("| Model")
 
 
+def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path, capsys):
+    """Per-seed rows pool into the figures of one run over all seeds (over pixels and points, not
+    a mean of per-seed figures), and ``eval --merge`` of two one-seed reports gives them; seeds in
+    two files, another resolution, rows without the sums, junk and absent files are refused with
+    one line each, and nothing is written."""
+    import torch
+
+    from panohair.eval.evaluate import evaluate
+    from panohair.student.model import Student, StudentConfig
+
+    torch.manual_seed(0)
+    teacher = SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))
+    model = Student(StudentConfig(hidden=32)).eval()
+    with torch.no_grad():  # label every point hair, so L_tan and Angle3D pool over points too
+        model.head_hair.bias.fill_(10.0)
+    figures, rows = evaluate(model, teacher, [1000, 1001], views=2, resolution=64, cache=tmp_path / "cache")
+    counts = [r["proj_count"] for r in rows]
+    assert counts[0] != counts[1] and all(r["tan_count"] > 0 and r["angle_count"] > 0 for r in rows)
+    assert figures.l_proj != pytest.approx(sum(r["l_proj"] for r in rows) / 2, rel=1e-6)
+
+    config = {"checkpoint": "run/checkpoint.safetensors", "views": "2", "resolution": "64"}
+    shards = []
+    for i, row in enumerate(rows):
+        shards.append(tmp_path / f"shard{i}.json")
+        shards[-1].write_text(json.dumps({"config": dict(config, seeds=str(row["seed"])), "checkpoint_step": 1,
+                                          "per_seed": [row], "seconds": 1.0}))
+    assert main(["eval", "--merge", str(shards[1]), str(shards[0]), "--out", str(tmp_path / "merged")]) == 0
+    merged = json.loads((tmp_path / "merged" / "metrics.json").read_text())
+    assert merged["figures"] == pytest.approx(figures.to_dict(), rel=1e-12)
+    assert [r["seed"] for r in merged["per_seed"]] == [1000, 1001] and merged["config"]["seeds"] == "1001,1000"
+
+    (tmp_path / "other.json").write_text(json.dumps({"config": dict(config, resolution="80"), "per_seed": [
+        dict(rows[1], seed=1002)], "checkpoint_step": 1}))
+    (tmp_path / "old.json").write_text(json.dumps({"config": config, "per_seed": [
+        {k: v for k, v in rows[0].items() if k != "tan_sum"}]}))
+    (tmp_path / "junk.json").write_text("{not json")
+    bad = [(shards[0], shards[0]), (shards[0], tmp_path / "other.json"), (tmp_path / "old.json",),
+           (tmp_path / "junk.json",), (tmp_path / "absent.json",)]
+    capsys.readouterr()
+    for files in bad:
+        assert main(["eval", "--merge", *map(str, files), "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == len(bad) and all(": error: --merge: " in line for line in err)
+    for line, what in zip(err, ("seed 1000 is in both", "resolution 80", "lack the sums", "not an eval", "does not exist")):
+        assert what in line
+    assert not (tmp_path / "never").exists()
+
+
 def test_eval_bad_input(tmp_path, capsys):
     assert main(["eval", "--checkpoint", str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)]) == 2
     assert main(["eval", "--seeds", "x-y", "--out", str(tmp_path)]) == 2

@@ -158,10 +158,11 @@ def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int
 
 def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: int,
              cache: Path | None = None) -> tuple[EvalFigures, list[dict]]:
-    """The standard metrics over ``seeds`` × ``views``; also per-seed rows."""
-    iou_all, err_sum, err_cnt = [], 0.0, 0
-    tan_sum, tan_cnt, ang_sum, ang_cnt, chamfers, rows = 0.0, 0, 0.0, 0, [], []
+    """The standard metrics over ``seeds`` × ``views``; also per-seed rows, which carry the sums
+    and counts the pooled figures are made of (:func:`pooled_figures`), so that runs over
+    disjoint seeds merge into the figures one run over all of them gives."""
     synthetic = hasattr(teacher, "heads")
+    rows = []
     for seed in track(seeds, "evaluating"):
         cams = standard_views(seed, views)
         tv = _teacher_views(teacher, seed, cams, resolution, cache)
@@ -170,33 +171,78 @@ def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: 
         s = resolution
         pred_mask = (sv["hit"] & (sv["hair_prob"] > 0.5)).reshape(views, s, s)
         ious, _ = hair_iou(pred_mask.float(), tv["hair"])
-        iou_all.append(ious)
         theta, weight = project_orientations(sv["points"], sv["orientation"], cams)
         valid = (sv["hit"] & (weight > 0.05)).reshape(views, s, s)
         es, ec = projection_error_terms(theta.reshape(views, s, s), tv["gabor_theta"], tv["gabor_confidence"],
                                         tv["hair"], valid)
-        err_sum, err_cnt = err_sum + float(es.sum()), err_cnt + int(ec.sum())
         hair_pts = sv["hit"] & (sv["hair_prob"] > 0.5)
         cos, ok = tangential_cosines(sv["orientation"][hair_pts], sv["normal"][hair_pts])
-        tan_sum, tan_cnt = tan_sum + float(cos[ok].sum()), tan_cnt + int(ok.sum())
-        row = {"seed": seed, "iou": float(ious.mean()), "l_proj": float(es.sum()) / max(int(ec.sum()), 1)}
+        row = {"seed": seed, "iou": float(ious.mean()), "l_proj": float(es.sum()) / max(int(ec.sum()), 1),
+               "view_ious": [float(v) for v in ious], "proj_sum": float(es.sum()), "proj_count": int(ec.sum()),
+               "tan_sum": float(cos[ok].sum()), "tan_count": int(ok.sum())}
         if synthetic:
             heads = teacher.heads(z)
             p = sv["points"][hair_pts][None]
             deg, ok3 = angle3d_per_point_deg(sv["orientation"][hair_pts], heads.orientation(p)[0])
-            ang_sum, ang_cnt = ang_sum + float(deg[ok3].sum()), ang_cnt + int(ok3.sum())
-            ch = chamfer(sv["points"][sv["hit"]], tv["surface"])["chamfer"]
-            chamfers.append(ch)
-            row.update({"chamfer": ch})
+            row.update({"angle_sum": float(deg[ok3].sum()), "angle_count": int(ok3.sum()),
+                        "chamfer": chamfer(sv["points"][sv["hit"]], tv["surface"])["chamfer"]})
         rows.append(row)
-    figures = EvalFigures(
-        iou=float(torch.cat(iou_all).mean()),
-        l_proj=err_sum / err_cnt if err_cnt else None,
-        l_tan=tan_sum / tan_cnt if tan_cnt else None,
-        angle3d=ang_sum / ang_cnt if ang_cnt else None,
-        chamfer=float(np.mean(chamfers)) if chamfers else None,
+    return pooled_figures(rows), rows
+
+
+ROW_SUMS = ("view_ious", "proj_sum", "proj_count", "tan_sum", "tan_count")
+"""What every per-seed row of :func:`evaluate` carries for :func:`pooled_figures`."""
+
+
+def pooled_figures(rows: list[dict]) -> EvalFigures:
+    """The figures of per-seed rows pooled as one run: IoU the mean over all views; L_proj, L_tan
+    and Angle3D over all their pixels or points; Chamfer the mean over seeds. Angle3D and Chamfer
+    only when every row has them (the synthetic teacher's)."""
+    def ratio(key: str) -> float | None:
+        count = sum(r[f"{key}_count"] for r in rows)
+        return sum(r[f"{key}_sum"] for r in rows) / count if count else None
+
+    synthetic = bool(rows) and all("angle_sum" in r for r in rows)
+    views = [v for r in rows for v in r["view_ious"]]
+    return EvalFigures(
+        iou=float(np.mean(views)) if views else None,
+        l_proj=ratio("proj"),
+        l_tan=ratio("tan"),
+        angle3d=ratio("angle") if synthetic else None,
+        chamfer=float(np.mean([r["chamfer"] for r in rows])) if synthetic else None,
     )
-    return figures, rows
+
+
+def merge_reports(paths: list[Path]) -> dict:
+    """One report from ``metrics.json`` files of runs over disjoint seeds with the same checkpoint,
+    views and resolution: their per-seed rows, pooled (InputError naming the file otherwise)."""
+    reports, seen = [], {}
+    for path in paths:
+        path = Path(path)
+        require(path.is_file(), f"--merge: {path} does not exist")
+        try:
+            report = json.loads(path.read_text())
+            rows, config = report["per_seed"], report["config"]
+        except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
+            raise InputError(f"--merge: {path} is not an eval metrics.json ({exc.__class__.__name__})") from None
+        require(isinstance(rows, list) and all(isinstance(r, dict) and all(k in r for k in ROW_SUMS) for r in rows),
+                f"--merge: {path}'s per-seed rows lack the sums and counts to pool (re-run eval on its seeds)")
+        for r in rows:
+            require(r["seed"] not in seen, f"--merge: seed {r['seed']} is in both {seen.get(r['seed'])} and {path}")
+            seen[r["seed"]] = path
+        reports.append((path, report))
+    first = reports[0][1]
+    for path, report in reports[1:]:
+        for key in ("checkpoint", "views", "resolution"):
+            require(report["config"].get(key) == first["config"].get(key),
+                    f"--merge: {path} has {key} {report['config'].get(key)}, not {first['config'].get(key)}")
+        require(report.get("checkpoint_step") == first.get("checkpoint_step"),
+                f"--merge: {path} evaluated checkpoint step {report.get('checkpoint_step')}, not {first.get('checkpoint_step')}")
+    rows = sorted((r for _, rep in reports for r in rep["per_seed"]), key=lambda r: r["seed"])
+    config = dict(first["config"], seeds=",".join(rep["config"].get("seeds", "?") for _, rep in reports))
+    return {"command": "eval", "config": config, "checkpoint_step": first.get("checkpoint_step"),
+            "figures": pooled_figures(rows).to_dict(), "merged": [str(p) for p in paths],
+            "seconds": round(sum(rep.get("seconds", 0.0) for _, rep in reports), 2), "per_seed": rows}
 
 
 ABLATIONS = (
@@ -278,23 +324,29 @@ def run(cfg: EvalConfig) -> dict:
     require(cfg.ablation_steps >= 1, f"--ablation-steps {cfg.ablation_steps} must be at least 1")
     require(cfg.ablation_steps_per_latent >= 1,
             f"--ablation-steps-per-latent {cfg.ablation_steps_per_latent} must be at least 1")
+    require(not (cfg.merge and cfg.ablation), "--merge and --ablation cannot be combined")
+    if cfg.merge:
+        report = merge_reports(list(cfg.merge))
+        return _write_report(ensure_dir(cfg.out), report, EvalFigures.from_dict(report["figures"]))
     seeds = parse_seeds(cfg.seeds)
     device = resolve_device(cfg.device)
+    out = ensure_dir(cfg.out)
+    cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
     if cfg.ablation:
-        out = ensure_dir(cfg.out)
-        cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
         return run_ablation(cfg, seeds, device, cache, out)
     model, meta = load_student(cfg.checkpoint, device)
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
 
     teacher = SyntheticTeacher(device=device)
-    out = ensure_dir(cfg.out)
-    cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
     t0 = time.perf_counter()
     figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache)
     report = {"command": "eval", "config": {k: str(v) for k, v in asdict(cfg).items()},
               "checkpoint_step": meta.get("step"), "figures": figures.to_dict(),
               "seconds": round(time.perf_counter() - t0, 2), "per_seed": rows}
+    return _write_report(out, report, figures)
+
+
+def _write_report(out: Path, report: dict, figures: EvalFigures) -> dict:
     write_text(out / "metrics.json", json.dumps(report, indent=2))
     write_text(out / "metrics.md", markdown_table({"student": figures}) + "\n")
     print(markdown_table({"student": figures}))
