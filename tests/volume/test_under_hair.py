@@ -43,7 +43,7 @@ def test_a_model_bigger_than_the_hair_is_shrunk_under_it_and_gives_a_hair_volume
     radius = fitted.shrink * (R + T + 0.01)
     h = head.spec.spacing
     # the largest sphere whose scalp lies MIN_HAIR_THICKNESS under the outer surface (to within
-    # the mesh's voxel, which the depth is measured on; the hairline's 5 % may sit shallower)
+    # the mesh's voxel, which the depth is measured on; SHALLOW_SHARE of the scalp may sit shallower)
     assert R + T - MIN_HAIR_THICKNESS - 1.5 * h < radius < R + T - MIN_HAIR_THICKNESS + 0.5 * h
     np.testing.assert_allclose(fitted.vertices, fitted.shrink * big.vertices, rtol=1e-5, atol=1e-7)
     vol = hair_volume(head, fitted)

@@ -31,8 +31,9 @@ __all__ = ["HAIRLINE_BAND", "MIN_HAIR_THICKNESS", "SHALLOW_SHARE", "depth_under_
 
 MIN_HAIR_THICKNESS = 0.008
 """How far under the hair's outer surface the scalp must lie (world units ≈ metres: 8 mm)."""
-SHALLOW_SHARE = 0.05
-"""The share of the scalp vertices under the hair allowed to lie shallower."""
+SHALLOW_SHARE = 0.10
+"""The share of the scalp vertices under the hair allowed to lie shallower (first 5 %, which on
+held-out seeds shrank right models as often as wrong ones: README, Known limits)."""
 HAIRLINE_BAND = 0.02
 """Scalp vertices this close to a skin vertex (2 cm) are the hairline's and do not count."""
 
