@@ -71,20 +71,23 @@ def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path,
     (tmp_path / "old.json").write_text(json.dumps({"config": config, "per_seed": [
         {k: v for k, v in rows[0].items() if k != "tan_sum"}]}))
     (tmp_path / "junk.json").write_text("{not json")
+    (tmp_path / "list.json").write_text(json.dumps({"config": [], "per_seed": []}))
     bad = [(shards[0], shards[0]), (shards[0], tmp_path / "other.json"), (tmp_path / "old.json",),
-           (tmp_path / "junk.json",), (tmp_path / "absent.json",)]
+           (tmp_path / "junk.json",), (tmp_path / "list.json",), (tmp_path / "absent.json",)]
     capsys.readouterr()
     for files in bad:
         assert main(["eval", "--merge", *map(str, files), "--out", str(tmp_path / "never")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == len(bad) and all(": error: --merge: " in line for line in err)
-    for line, what in zip(err, ("seed 1000 is in both", "resolution 80", "lack the sums", "not an eval", "does not exist")):
+    for line, what in zip(err, ("seed 1000 is in both", "resolution 80", "lack the sums", "not an eval", "not an eval",
+                                "does not exist")):
         assert what in line
     assert not (tmp_path / "never").exists()
 
 
 def test_eval_bad_input(tmp_path, capsys):
-    assert main(["eval", "--checkpoint", str(tmp_path / "missing.safetensors"), "--out", str(tmp_path)]) == 2
+    assert main(["eval", "--checkpoint", str(tmp_path / "missing.safetensors"), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()  # nothing written for a checkpoint that does not load
     assert main(["eval", "--seeds", "x-y", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(": error: " in line for line in err)

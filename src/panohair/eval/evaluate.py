@@ -225,7 +225,9 @@ def merge_reports(paths: list[Path]) -> dict:
             rows, config = report["per_seed"], report["config"]
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as exc:
             raise InputError(f"--merge: {path} is not an eval metrics.json ({exc.__class__.__name__})") from None
-        require(isinstance(rows, list) and all(isinstance(r, dict) and all(k in r for k in ROW_SUMS) for r in rows),
+        require(isinstance(config, dict), f"--merge: {path} is not an eval metrics.json (its config is not a mapping)")
+        require(isinstance(rows, list) and all(isinstance(r, dict) and all(k in r for k in ("seed", *ROW_SUMS))
+                                               for r in rows),
                 f"--merge: {path}'s per-seed rows lack the sums and counts to pool (re-run eval on its seeds)")
         for r in rows:
             require(r["seed"] not in seen, f"--merge: seed {r['seed']} is in both {seen.get(r['seed'])} and {path}")
@@ -330,14 +332,14 @@ def run(cfg: EvalConfig) -> dict:
         return _write_report(ensure_dir(cfg.out), report, EvalFigures.from_dict(report["figures"]))
     seeds = parse_seeds(cfg.seeds)
     device = resolve_device(cfg.device)
-    out = ensure_dir(cfg.out)
-    cache = ensure_dir(Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair")) / "eval")
+    cache_root = Path(cfg.cache) if cfg.cache else Path(os.environ.get("PANOHAIR_CACHE", Path.home() / ".cache" / "panohair"))
     if cfg.ablation:
-        return run_ablation(cfg, seeds, device, cache, out)
-    model, meta = load_student(cfg.checkpoint, device)
+        return run_ablation(cfg, seeds, device, ensure_dir(cache_root / "eval"), ensure_dir(cfg.out))
+    model, meta = load_student(cfg.checkpoint, device)  # a bad checkpoint fails before anything is written
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
 
     teacher = SyntheticTeacher(device=device)
+    out, cache = ensure_dir(cfg.out), ensure_dir(cache_root / "eval")
     t0 = time.perf_counter()
     figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache)
     report = {"command": "eval", "config": {k: str(v) for k, v in asdict(cfg).items()},
