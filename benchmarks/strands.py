@@ -1,7 +1,7 @@
 """Strand growth: seconds for 10,000 × 100 strands, and agreement with the synthetic teacher's truth.
 
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
-        [--checkpoint C | --truth-fields]
+        [--checkpoint C | --truth-fields] [--rise-range LO HI]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -18,6 +18,9 @@ And the orientation field the strands follow (carried from the hair surface into
 against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
 and the strands' segments against that field at their midpoints (how closely growth follows it).
+
+``--rise-range`` grows the strands to other heights in the hair than the default
+(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default).
 
 Baseline in the same run: the optimisation stage's time against growth's (how much the
 NeuralHaircut-style refinement costs), and the angles (to the true field and to the field they
@@ -83,6 +86,8 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--truth-fields", action="store_true")
+    ap.add_argument("--rise-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+                    help="shares of the hair's thickness between which strands rise (default: RISE_RANGE)")
     args = ap.parse_args()
 
     from panohair.config import HeadOptions
@@ -92,7 +97,7 @@ def main() -> None:
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
-    from panohair.strands.grow import hair_thickness
+    from panohair.strands.grow import RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
@@ -100,6 +105,9 @@ def main() -> None:
     from panohair.volume.scalp import procedural_scalp
     from panohair.volume.under_hair import fit_under_hair
 
+    rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
+    if not 0.0 <= rise_range[0] <= rise_range[1] <= 1.0:
+        ap.error(f"--rise-range {rise_range[0]} {rise_range[1]}: need 0 <= LO <= HI <= 1")
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     spec = GridSpec(args.resolution, 0.75)
     rows = []
@@ -116,7 +124,7 @@ def main() -> None:
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
-        g = grow_from_extraction(ex, count=args.strands, seed=seed)
+        g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
@@ -126,7 +134,7 @@ def main() -> None:
         ang, to_field = _angles(pts, rise, heads, field)
         # the baseline: the same strands before the optimisation (the pipeline is deterministic,
         # so without its iterations it gives the strands the optimisation started from)
-        grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0)
+        grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range)
         ang_grown, to_field_grown = _angles(torch.from_numpy(grown.points), rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
@@ -183,7 +191,8 @@ def main() -> None:
     what = "exact teacher fields" if args.truth_fields else "student"
     student_head = ("" if args.truth_fields else
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
-    print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds): median {grow_s + opt_s:.1f} s per head "
+    print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
+          f"of the hair's thickness): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
           f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (before the optimisation "
           f"{mean('angle_before_optimisation_deg'):.1f}°; the field they follow, inside "

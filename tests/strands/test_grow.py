@@ -13,7 +13,7 @@ from panohair.errors import InputError
 from panohair.extract.hair_surface import hair_surface
 from panohair.strands import grow
 from panohair.strands.fields import GridField, OrientationField, orientation_field
-from panohair.strands.grow import grow_strands, resample_polylines
+from panohair.strands.grow import RISE_RANGE, grow_strands, hair_thickness, resample_polylines
 from panohair.strands.optimize import StrandLossWeights, optimize_strands, orientation_targets, strand_losses
 from panohair.strands.roots import sample_roots
 from panohair.volume.hair_volume import hair_volume
@@ -73,13 +73,19 @@ def test_grown_strands_follow_the_field_stay_inside_and_reach_the_cap_edge(scene
     pts, rise = scene["strands"].numpy(), scene["rise"].numpy()
     assert pts.shape == (1500, 100, 3)
     assert np.median(_angles(pts, rise)) < 5.0 and _angles(pts, rise).mean() < 10.0
-    # each rises to a depth between 15 % and 85 % of the hair's thickness (T), then keeps it
-    assert rise.min() > 0.1 * T and rise.max() < 0.9 * T
+    # each rises to a share in RISE_RANGE of the hair's thickness there (as the growth measures it,
+    # to a voxel: within one of T), spread over the whole range, then keeps that height
+    roots = scene["roots"]
+    thick = hair_thickness(scene["field"], torch.from_numpy(roots.positions), torch.from_numpy(roots.normals)).numpy()
+    assert np.abs(thick - T).max() <= scene["field"].spacing + 1e-6
+    share, (lo, hi) = rise / thick, RISE_RANGE
+    assert share.min() >= lo - 1e-5 and share.max() <= hi + 1e-5
+    assert share.min() < lo + 0.02 and share.max() > hi - 0.02
     rad = np.linalg.norm(pts.reshape(-1, 3), axis=1)
     assert ((rad > R - 2e-3) & (rad < R + T + 2e-3)).mean() > 0.99
     # a strand runs down its meridian to the cap's lower edge: length r·(θ_edge − θ_root)
-    roots = scene["roots"].positions
-    rr = R + T / 2
+    roots = roots.positions
+    rr = R + rise  # the strand keeps the height it rose to
     th0 = np.arccos(np.clip(roots[:, 1] / np.linalg.norm(roots, axis=1), -1, 1))
     true = rr * (np.arccos(Y0 / rr) - th0)
     long = true > 0.03
@@ -159,7 +165,7 @@ def test_a_strand_keeping_its_depth_crosses_a_ridge_of_the_distance(monkeypatch)
     normals = torch.tensor([[0.0, 1.0, 0.0]]).expand(n, 3).contiguous()
 
     def grow_slab():
-        pts, lengths, rise = grow_strands(roots, normals, volume, orient, surface, depth_range=(0.55, 0.55))
+        pts, lengths, rise = grow_strands(roots, normals, volume, orient, surface, rise_range=(0.55, 0.55))
         return pts, lengths - rise
 
     pts, length = grow_slab()  # the growth hint sends them toward −x: 0.2 to the slab's end

@@ -1,7 +1,7 @@
 """Growing strands from the roots along the orientation field, inside the hair volume.
 
-Each strand starts at its root, rises along the scalp normal to a random depth in the hair (hair
-lies in layers), and integrates the line field with the midpoint rule at a fixed step, keeping its
+Each strand starts at its root, rises along the scalp normal to a random height in the hair (hair
+lies in layers; :data:`RISE_RANGE`), and integrates the line field with the midpoint rule at a fixed step, keeping its
 distance to the outer surface. The field has no sign, so the sign is taken from the strand's
 previous heading; the first heading uses the *growth hint* — away from the crown axis and down,
 the way hair falls (root → tip). The depth is kept by one Newton step on the distance, skipped
@@ -26,10 +26,21 @@ from torch import Tensor
 
 from panohair.strands.fields import GridField, OrientationField
 
-__all__ = ["grow_strands", "growth_hint", "resample_polylines"]
+__all__ = ["RISE_RANGE", "grow_strands", "growth_hint", "resample_polylines"]
 
 RIDGE_GRADIENT = 0.7
 """|∇d| below which a strand does not correct its depth (d: the distance to the outer surface)."""
+
+RISE_RANGE = (0.3, 0.9)
+"""The shares of the hair's local thickness (0: the scalp model, 1: the outer surface) between
+which a strand's rise ends, drawn uniformly. The lower part of the hair volume is bounded by the
+scalp model, placed by the universal fit (6.4 mm RMS from the true heads): the least certain
+part of the volume, and the one where the orientations, seen at the outer surface and carried
+inward, have departed most from the truth. Strands laid there sat inside larger true skulls and
+followed a worse field: from 15–85 % to 30–90 % (the shipped student, seeds 1000–1019, README)
+the strands entering the true head past their rise went from 10.2 % to 6.3 % and their angle to
+the true field from 25.8° to 25.0°, for 1.2 points more of their points past the true hair.
+Every strand still crosses the lower layers in its rise."""
 
 
 def growth_hint(points: Tensor, crown_axis_origin=(0.0, 0.05, -0.02)) -> Tensor:
@@ -77,14 +88,14 @@ def hair_thickness(volume: GridField, roots: Tensor, normals: Tensor, reach: flo
 @torch.no_grad()
 def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation: OrientationField,
                  surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
-                 max_length: float = 0.7, depth_range: tuple[float, float] = (0.15, 0.85),
+                 max_length: float = 0.7, rise_range: tuple[float, float] = RISE_RANGE,
                  min_progress: float = 0.5, seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
     """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), their lengths
     (R,) and the length of their first part (R,), the rise from the scalp along the normal (the
     hair-like part, which follows the field, starts there).
 
     Hair lies in layers parallel to its outer surface: each strand rises from its root along the
-    scalp normal to a random fraction (``depth_range``) of the hair's local thickness, then keeps
+    scalp normal to a random share (``rise_range``) of the hair's local thickness, then keeps
     that distance to the outer surface (``surface``: the unsigned distance to the head-and-hair
     surface; one Newton step per step) while it follows the field. Without ``surface`` it keeps
     its start height only through the volume's pull-back. ``min_progress``: the share of a step a
@@ -93,7 +104,7 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)
     thickness = hair_thickness(volume, roots, normals)
-    frac = depth_range[0] + (depth_range[1] - depth_range[0]) * torch.rand(r, generator=g).to(roots)
+    frac = rise_range[0] + (rise_range[1] - rise_range[0]) * torch.rand(r, generator=g).to(roots)
     start = roots + (frac * thickness)[:, None] * normals
     keep_depth = surface(start) if surface is not None else None
     steps = max(2, int(math.ceil(max_length / step)))
