@@ -1,10 +1,10 @@
 """Growing strands from the roots along the orientation field, inside the hair volume.
 
 Each strand starts at its root, rises along the scalp normal to a random height in the hair (hair
-lies in layers; :data:`RISE_RANGE`), and integrates the line field with the midpoint rule at a fixed step, keeping its
-distance to the outer surface. The field has no sign, so the sign is taken from the strand's
-previous heading; the first heading uses the *growth hint* — away from the crown axis and down,
-the way hair falls (root → tip). The depth is kept by one Newton step on the distance, skipped
+lies in layers; :data:`RISE_RANGE`), and integrates the line field with the midpoint rule at a
+fixed step, keeping its distance to the outer surface. The field has no sign, so the sign is
+taken from the strand's previous heading; the first heading uses the *growth hint* — away from
+the crown axis and down, the way hair falls (root → tip). The depth is kept by one Newton step on the distance, skipped
 where |∇d| < :data:`RIDGE_GRADIENT` (a ridge, where two sheets of surface are equally far:
 there the step jumped and the strand stopped; skipping it took the strands on the exact teacher
 fields from 46 % to 49 % within 20 % of the true lengths). After each step a point that left
