@@ -58,3 +58,16 @@ def test_orientation_sampling_is_the_corner_by_corner_interpolation_to_the_bit()
     got = field(points, reference)
     assert torch.equal(got, _orientation_one_corner_at_a_time(field, points, reference))
     assert ((got * reference).sum(-1) >= -1e-6).all()
+
+
+def test_orientation_sampling_in_chunks_is_the_same_to_the_bit():
+    """Points taken a few at a time (the bound on the corner tensors' memory, ragged last chunk
+    included) give exactly the directions of one pass."""
+    g = torch.Generator().manual_seed(4)
+    vectors = torch.nn.functional.normalize(torch.randn(6, 7, 5, 3, generator=g), dim=-1)
+    field = OrientationField(vectors, torch.tensor([-0.1, 0.0, 0.2]), 0.04)
+    points = field.origin + torch.rand(1001, 3, generator=g) * 0.25
+    reference = torch.randn(1001, 3, generator=g)
+    whole = field(points, reference, chunk=4096)
+    assert torch.equal(field(points, reference, chunk=64), whole)
+    assert torch.equal(field(points, reference, chunk=1), whole)

@@ -65,6 +65,9 @@ class GridField:
         return torch.stack(cols, -1)
 
 
+ORIENTATION_CHUNK = 1 << 18
+"""Points per pass of :class:`OrientationField` (its corner tensors: about 25 MB each)."""
+
 _CORNER_BITS = torch.tensor([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)])
 """(8, 3) the lattice offsets of a cell's corners, corner c = (c₂, c₁, c₀) in binary."""
 
@@ -77,11 +80,16 @@ class OrientationField:
     origin: Tensor
     spacing: float
 
-    def __call__(self, points: Tensor, reference: Tensor) -> Tensor:
+    def __call__(self, points: Tensor, reference: Tensor, chunk: int = ORIENTATION_CHUNK) -> Tensor:
         """Directions (M, 3) at points (M, 3), signed to agree with reference (M, 3).
 
         The eight corners are gathered at once from the flattened lattice and summed in corner
-        order (the same rounding as one corner at a time, which cost twice as long in growth)."""
+        order (the same rounding as one corner at a time, which cost twice as long in growth).
+        Points are taken ``chunk`` at a time: every point's direction is computed on its own, so
+        the result is the same to the bit, and the (M, 8, 3) corner tensors stay bounded (the
+        optimisation reads all 9.9 M segment midpoints of 100,000 strands at once)."""
+        if points.shape[0] > chunk:
+            return torch.cat([self(p, r, chunk) for p, r in zip(points.split(chunk), reference.split(chunk))])
         dims = torch.tensor(self.vectors.shape[:3], device=points.device)
         f = (points - self.origin.to(points)) / self.spacing
         f = torch.minimum(f.clamp_min(0), (dims - 1).to(f))
