@@ -5,16 +5,17 @@
 
 For each seed: the synthetic teacher's tri-grid, the student's SDF on the sparse grid, marching
 cubes, labels and orientations at the vertices, the hair surface and the hair volume (the same
-stages as ``panohair extract``, timed per stage, the head model's shrink under the hair
-included; ``--min-thickness`` and ``--shallow-share`` set that shrink). The volume's voxels are
+stages as ``panohair extract``, timed per stage, the head model's fit to the hair's shell and its
+shrink under the hair included; ``--head-fit universal`` leaves the universal fit unfitted,
+``--min-thickness`` and ``--shallow-share`` set the shrink). The volume's voxels are
 compared with the true hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and
 the mesh is checked watertight and manifold. ``--truth-fields`` replaces the student by the
 teacher's exact SDF and labels (the pipeline's ceiling: what the scalp model's universal fit and the voxel boolean cost
 on their own); ``--surface truth`` or ``--labels truth`` replaces only one of the two (which of the
-student's errors costs the IoU); ``--scalp truth`` replaces the universal fit's head model by the
+student's errors costs the IoU); ``--scalp truth`` replaces the pipeline's head model by the
 seed's true head and ``--scalp skin-fit`` fits the template to the student's skin vertices per
-head (scale and translation; what the universal fit costs, and what a per-head fit would give;
-their timings include the universal-fit volume computed first). Peak memory is the process's
+head (scale and translation: a per-head fit to the skin alone; their timings include the
+pipeline's volume computed first). Peak memory is the process's
 ru_maxrss (includes Python + torch, ~0.3 GiB).
 With the student, the last line also gives |∇s| at its surface vertices (untimed).
 
@@ -84,8 +85,10 @@ def main() -> None:
                     help="whose SDF gives the head-and-hair surface")
     ap.add_argument("--labels", choices=("student", "truth"), default="student",
                     help="whose hair labels its vertices get")
-    ap.add_argument("--scalp", choices=("universal", "truth", "skin-fit"), default="universal",
+    ap.add_argument("--scalp", choices=("pipeline", "truth", "skin-fit"), default="pipeline",
                     help="the head model the volume is cut with (truth, skin-fit: diagnostics)")
+    ap.add_argument("--head-fit", choices=("shell", "universal"), default="shell",
+                    help="how the head model is placed per head (HeadOptions.head_fit)")
     ap.add_argument("--min-thickness", type=float, default=None,
                     help="volume.under_hair's min_thickness (world units; default its MIN_HAIR_THICKNESS)")
     ap.add_argument("--shallow-share", type=float, default=None,
@@ -98,7 +101,7 @@ def main() -> None:
         args.surface = args.labels = "truth"
     args.truth_fields = args.surface == args.labels == "truth"
     mixed = args.surface != args.labels
-    if args.scalp != "universal" and (args.truth_fields or mixed):
+    if args.scalp != "pipeline" and (args.truth_fields or mixed):
         ap.error("--scalp truth/skin-fit applies to the student's surface and labels only")
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -111,13 +114,13 @@ def main() -> None:
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.hair_volume import hair_volume
-    from panohair.volume.under_hair import fit_under_hair
+    from panohair.volume.head_fit import place_head_model
 
     fit_args = {k: v for k, v in (("min_thickness", args.min_thickness), ("share", args.shallow_share)) if v is not None}
     seeds = parse_seeds(args.seeds)
     setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     if setup is not None:
-        setup = replace(setup, under_hair=fit_args)
+        setup = replace(setup, head_fit=args.head_fit, under_hair=fit_args)
     spec = GridSpec(args.resolution, 0.75)
     rows, grads = [], []
     for seed in seeds:
@@ -148,7 +151,7 @@ def main() -> None:
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
             head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, grid_stats)
-            scalp = fit_under_hair(procedural_scalp() if setup is None else setup.scalp, head, **fit_args)
+            scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args)
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
         else:
@@ -157,7 +160,7 @@ def main() -> None:
             grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
             grads.append(_gradient_norms(setup.model, ex.trigrid, ex.head.vertices))
-            if args.scalp != "universal":
+            if args.scalp != "pipeline":
                 scalp = _diagnostic_scalp(args.scalp, heads, ex.head)
                 vol = hair_volume(ex.head, scalp)
         occ = vol.occupancy()
@@ -166,7 +169,7 @@ def main() -> None:
         iou = float((occ & truth).sum() / union) if union else 0.0
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
-               "shrink": round(scalp.shrink, 4), "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
+               "stretch": [round(a, 4) for a in scalp.stretch], "shrink": round(scalp.shrink, 4), "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
                "repair_evaluations": int(grid_stats["grid_repair_evaluations"]),
                "repair_seconds": round(float(grid_stats["grid_repair_seconds"]), 3),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
@@ -184,7 +187,7 @@ def main() -> None:
             sparse_s = rows[0]["seconds"]
         else:
             dense_setup = replace(setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint),
-                                                   sparse=False), under_hair=fit_args)
+                                                   sparse=False), head_fit=args.head_fit, under_hair=fit_args)
             _, dt = extract_seed(dense_setup, seeds[0])
             dense_s, dense_evals = sum(dt.values()), args.resolution ** 3
             sparse_s = rows[0]["seconds"]
@@ -196,8 +199,10 @@ def main() -> None:
     secs = np.array([r["seconds"] for r in rows])
     what = ("exact teacher fields" if args.truth_fields else "student" if not mixed
             else f"{args.surface} surface, {args.labels} labels")
-    if args.scalp != "universal":
+    if args.scalp != "pipeline":
         what += f", head model: {args.scalp}"
+    elif args.head_fit != "shell":
+        what += f", head model: the {args.head_fit} fit"
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
@@ -205,7 +210,7 @@ def main() -> None:
     rep = np.array([r["repair_evaluations"] for r in rows])
     rep_s = np.array([r["repair_seconds"] for r in rows])
     shrunk = np.array([r["shrink"] for r in rows])
-    if args.scalp == "universal" and (shrunk < 1).any():
+    if args.scalp == "pipeline" and (shrunk < 1).any():
         print(f"the head model shrunk under the hair (volume.under_hair) on {int((shrunk < 1).sum())} of {len(rows)} "
               f"seeds, by {shrunk.min():.4f}-{shrunk[shrunk < 1].max():.4f}")
     print(f"sparse grid's crossing-edge repair: {int((rep > 0).sum())} of {len(rows)} seeds needed it, "

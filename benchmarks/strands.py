@@ -103,7 +103,7 @@ def main() -> None:
     from panohair.teachers.synthetic.strands import trace_strands
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.scalp import procedural_scalp
-    from panohair.volume.under_hair import fit_under_hair
+    from panohair.volume.head_fit import place_head_model
 
     rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
     if not 0.0 <= rise_range[0] <= rise_range[1] <= 1.0:
@@ -120,7 +120,7 @@ def main() -> None:
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
             head = HeadMesh(v, f, lab, ori, grid, spec)
-            scalp = fit_under_hair(procedural_scalp(), head)
+            scalp = place_head_model(procedural_scalp(), head)
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import tyro
 
@@ -194,6 +194,10 @@ class HeadOptions:
     """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
     depth: float = 0.08
     """Extrusion depth of the hair surface toward the scalp (world units; must reach inside the head)."""
+    head_fit: Literal["shell", "universal"] = "shell"
+    """How the head model is placed per head: shell (the universal fit, then its three axes fitted
+    to the skin at the hairline and the hair's outer surface over the crown) or universal (the
+    paper's universal fit alone); both are then shrunk where the hair shows the model too big."""
     device: str = "cpu"
     """Torch device."""
 

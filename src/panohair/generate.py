@@ -19,6 +19,7 @@ from panohair.errors import require
 from panohair.extract.pipeline import (
     Extraction,
     extract_z,
+    scalp_report,
     setup_extraction,
     write_extraction,
 )
@@ -113,7 +114,7 @@ def generate_latent(setup, z: torch.Tensor, out: Path, strands: int, points: int
     previews = write_previews(ex, grown, setup.teacher, setup.model, out, preview_resolution)
     timings["previews"] = time.perf_counter() - t
     advance("done")
-    return {"scalp": {"model": ex.scalp.name, "universal_fit": ex.scalp.fit, "shrink_under_hair": ex.scalp.shrink},
+    return {"scalp": scalp_report(ex.scalp),
             "timings_seconds": {"setup": round(setup.seconds, 3), **{k: round(v, 3) for k, v in timings.items()}},
             "strands": {"count": len(grown.points), "points_per_strand": points, "files": files,
                         "length_median": float(np.median(grown.lengths)) if len(grown.lengths) else 0.0},

@@ -31,6 +31,7 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     report = json.loads((out / "report.json").read_text())
     assert report["hair_volume"]["faces"] == len(vf)
     assert 0.75 <= report["scalp"]["shrink_under_hair"] <= 1.0
+    assert report["scalp"]["stretch"] == [1.0, 1.0, 1.0]  # every vertex hair: no skin to fit to, the universal fit stays
     assert len(vf) and is_watertight(vf) and is_manifold(vf, len(vv))
     for stage in ("trigrid", "sdf_grid", "marching_cubes", "vertex_attributes", "hair_surface", "scalp_fit",
                   "hair_volume"):
@@ -43,6 +44,7 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     (["--depth", "-1"], "--depth"),
     (["--flame", "/nonexistent/generic_model.pkl"], "does not exist"),
     (["--flame-masks", "/nonexistent/m.pkl"], "--flame-masks needs --flame"),
+    (["--head-fit", "flame"], "invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell', 'universal')"),
 ])
 def test_extract_bad_input_is_one_line(args, fragment, tmp_path, student_checkpoint, capsys):
     code = main(["extract", "--checkpoint", str(student_checkpoint), "--out", str(tmp_path / "x"), *args])

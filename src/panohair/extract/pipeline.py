@@ -3,8 +3,9 @@
 Stages (each timed in the report): the teacher's tri-grid for z; the student's SDF on the
 extraction grid (sparse coarse-to-fine by default); marching cubes; hair labels and orientations
 at the vertices; the hair's outer surface; the scalp model (procedural, or a FLAME file) placed by
-the universal fit (shrunk where the hair's surface shows it too big: :mod:`panohair.volume.under_hair`);
-the extruded, head-subtracted hair volume. ``panohair extract`` runs them and
+the universal fit, fitted to the head's hairline skin and hair shell (:mod:`panohair.volume.head_fit`)
+and shrunk where the hair's surface shows it too big (:mod:`panohair.volume.under_hair`); the
+extruded, head-subtracted hair volume. ``panohair extract`` runs them and
 writes the three PLYs; ``panohair generate`` reuses :func:`extract_latent` and goes on to strands.
 """
 
@@ -30,10 +31,10 @@ from panohair.io.meshes import write_ply
 from panohair.progress import progress_bar
 from panohair.student.model import Student
 from panohair.volume.hair_volume import HairVolume, hair_volume
+from panohair.volume.head_fit import HEAD_FITS, place_head_model
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
-from panohair.volume.under_hair import fit_under_hair
 
-__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "write_extraction"]
+__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "write_extraction"]
 
 COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
 
@@ -60,10 +61,10 @@ def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> S
 
 
 def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: GridSpec | None = None,
-                   sparse: bool = True, depth: float = 0.08, progress=None,
+                   sparse: bool = True, depth: float = 0.08, progress=None, head_fit: str = "shell",
                    under_hair: dict | None = None) -> Extraction:
-    """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``under_hair``: keyword
-    arguments of :func:`fit_under_hair` other than its defaults."""
+    """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``head_fit`` and
+    ``under_hair``: how :func:`place_head_model` places the head model."""
     timings: dict[str, float] = {}
     head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
     timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
@@ -72,12 +73,18 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     timings["hair_surface"] = time.perf_counter() - t
     t = time.perf_counter()
-    scalp = fit_under_hair(scalp, head, **(under_hair or {}))
+    scalp = place_head_model(scalp, head, head_fit, under_hair)
     timings["scalp_fit"] = time.perf_counter() - t
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
     timings["hair_volume"] = time.perf_counter() - t
     return Extraction(head, hair, volume, scalp, timings, trigrid=trigrid)
+
+
+def scalp_report(scalp: ScalpModel) -> dict:
+    """How the head model was placed, for report.json."""
+    return {"model": scalp.name, "universal_fit": scalp.fit, "stretch": [round(a, 5) for a in scalp.stretch],
+            "shrink_under_hair": scalp.shrink}
 
 
 def write_extraction(result: Extraction, out: Path) -> dict:
@@ -104,7 +111,8 @@ def write_extraction(result: Extraction, out: Path) -> dict:
 @dataclass
 class ExtractionSetup:
     """What every extraction of a run shares: the student, the teacher, the scalp model, the grid;
-    under_hair: :func:`fit_under_hair`'s settings other than its defaults (for benchmarks)."""
+    head_fit: how the head model is placed per head; under_hair: the shrink's settings other than
+    its defaults (:func:`~panohair.volume.under_hair.fit_under_hair`; for benchmarks)."""
 
     model: Student
     teacher: object
@@ -114,6 +122,7 @@ class ExtractionSetup:
     sparse: bool
     device: torch.device
     seconds: float
+    head_fit: str = "shell"
     under_hair: dict = field(default_factory=dict)
 
 
@@ -126,6 +135,7 @@ def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
     require(opts.teacher in TEACHERS, f"unknown teacher {opts.teacher!r}: choose one of {', '.join(TEACHERS)}")
     spec = GridSpec(opts.resolution, 0.75)  # validates the resolution
     require(opts.depth > 0, f"--depth {opts.depth} must be positive")
+    require(opts.head_fit in HEAD_FITS, f"unknown --head-fit {opts.head_fit!r}: choose one of {', '.join(HEAD_FITS)}")
     dev = resolve_device(opts.device)
     scalp = scalp_model(opts.flame, opts.flame_masks)
     model, _ = load_student(opts.checkpoint, dev)
@@ -134,7 +144,8 @@ def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
         raise InputError(f"the shipped student was distilled from the synthetic teacher; with --teacher "
                          f"{opts.teacher} pass --checkpoint of a student trained on it")
     teacher = make_teacher(opts.teacher, opts.teacher_checkpoint, device=dev)
-    return ExtractionSetup(model, teacher, scalp, spec, opts.depth, sparse, dev, time.perf_counter() - t0)
+    return ExtractionSetup(model, teacher, scalp, spec, opts.depth, sparse, dev, time.perf_counter() - t0,
+                           opts.head_fit)
 
 
 def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
@@ -152,7 +163,7 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
         trigrid = setup.teacher.trigrid(z)
     t_trigrid = time.perf_counter() - t
     result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth,
-                            under_hair=setup.under_hair)
+                            head_fit=setup.head_fit, under_hair=setup.under_hair)
     result.z = z
     return result, {"trigrid": t_trigrid, **result.timings}
 
@@ -170,8 +181,7 @@ def run(cfg: ExtractConfig) -> None:
     latent_to_volume = sum(timings.values())
     timings = {"setup": setup.seconds, **timings}
     report = {"seed": cfg.seed, "settings": {k: str(v) for k, v in asdict(cfg).items()},
-              "scalp": {"model": result.scalp.name, "universal_fit": result.scalp.fit,
-                        "shrink_under_hair": result.scalp.shrink},
+              "scalp": scalp_report(result.scalp),
               "grid_evaluations": result.head.stats["grid_evaluations"],
               "grid_repair_evaluations": result.head.stats["grid_repair_evaluations"],
               "timings_seconds": {k: round(v, 3) for k, v in timings.items()},

@@ -73,8 +73,10 @@ class ScalpModel:
     world points (M, 3) float32 to signed distances (M,) (negative inside the head solid);
     name: where it came from ("procedural" or the FLAME file); fit: {"scale": s, "translation":
     [x, y, z]} — the universal fit that placed it; centre: (3,) world position of the cranium
-    centre (the template origin under the universal fit), which :meth:`scaled` keeps fixed;
-    shrink: the factor :meth:`scaled` applied after the fit (1: the universal fit alone).
+    centre (the template origin under the universal fit), which :meth:`scaled` and
+    :meth:`stretched` keep fixed; stretch: the per-axis factors :meth:`stretched` applied after
+    the fit (:mod:`panohair.volume.head_fit`); shrink: the factor :meth:`scaled` applied after
+    that (1, 1, 1 and 1: the universal fit alone).
     """
 
     vertices: np.ndarray
@@ -85,6 +87,7 @@ class ScalpModel:
     name: str
     fit: dict = field(default_factory=dict)
     centre: tuple[float, float, float] = UNIVERSAL_FIT[1]
+    stretch: tuple[float, float, float] = (1.0, 1.0, 1.0)
     shrink: float = 1.0
 
     def scaled(self, k: float) -> ScalpModel:
@@ -94,14 +97,29 @@ class ScalpModel:
             raise InputError(f"a head model's shrink factor must lie in (0, 1], got {k!r}")
         if k == 1:
             return self
+        return replace(self._axis_scaled(np.full(3, k, np.float32)), shrink=self.shrink * k)
+
+    def stretched(self, axes) -> ScalpModel:
+        """The same head scaled by axes (3,) > 0 along x, y, z about :attr:`centre`: vertices
+        c + a ⊙ (v − c), and head_sdf'(x) = min(a) · head_sdf(c + (x − c) ⊘ a), which has the
+        right sign and underestimates the distance by at most max(a) / min(a); UVs and masks
+        unchanged."""
+        a = np.asarray(axes, np.float64).reshape(-1)
+        if a.shape != (3,) or not (np.all(np.isfinite(a)) and np.all(a > 0)):
+            raise InputError(f"a head model's stretch needs three positive factors, got {axes!r}")
+        if np.all(a == 1):
+            return self
+        return replace(self._axis_scaled(a.astype(np.float32)),
+                       stretch=tuple(float(s * f) for s, f in zip(self.stretch, a)))
+
+    def _axis_scaled(self, a: np.ndarray) -> ScalpModel:
         c = np.asarray(self.centre, np.float32)
-        inner = self.head_sdf
+        inner, k = self.head_sdf, np.float32(a.min())
 
         def sdf(points: np.ndarray) -> np.ndarray:
-            return (k * inner((c + (np.asarray(points, np.float32) - c) / k).astype(np.float32))).astype(np.float32)
+            return (k * inner((c + (np.asarray(points, np.float32) - c) / a).astype(np.float32))).astype(np.float32)
 
-        return replace(self, vertices=(c + k * (self.vertices - c)).astype(np.float32), head_sdf=sdf,
-                       shrink=self.shrink * k)
+        return replace(self, vertices=(c + a * (self.vertices - c)).astype(np.float32), head_sdf=sdf)
 
     @property
     def scalp_vertex_mask(self) -> np.ndarray:

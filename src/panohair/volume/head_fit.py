@@ -1,0 +1,144 @@
+"""Fitting the head model to one head: its three axes, read from the visible skin and the hair's shell.
+
+The universal fit (:mod:`panohair.volume.scalp`) places one head model for every head; in the
+synthetic family the skull's three semi-axes vary by ±15 mm independently, and that spread is the
+fit's 6.4 mm RMS. Two things the student's surface shows say more about the skull under one
+head's hair:
+
+* the *skin* above the jaw (forehead, temples, ears, face, nape): where the skull shows (the
+  forehead, the temples, above the ears) the head model should pass through it, and elsewhere
+  the model's face follows the skull's axes at least loosely;
+* the *hair's outer surface* over the crown: hair lies on the scalp in a layer of some thickness
+  T, so that surface lies about T outside the skull, all around.
+
+Either alone is not enough: the skin lies mostly on one side of the skull (fitting a scale and
+translation to it extrapolates: README, Known limits), and the outer surface cannot tell thick
+hair over a small head from thin hair over a big one. Together they are: the skin fixes the skull
+where it shows, the shell its shape elsewhere up to the one number T, which the skin then fixes
+too. So the model is stretched about its cranium centre by factors a = (a_x, a_y, a_z) and T is
+fitted alongside, minimising a Huber loss of
+
+    d(p)        over skin vertices p above ``min_y`` (the jaw and neck vary on their own), and
+    d(p) − T    over hair vertices farther than :data:`SHELL_GAP` from any skin vertex and above
+                the centre (the crown's shell, not a hairline's fillet or a curtain hanging free),
+
+d the distance to the stretched model (its SDF at c + (p − c) ⊘ a over the norm of its gradient
+there divided by a). The assumption is hair of roughly even thickness over the crown (the
+synthetic family's is exactly even); the Huber scale absorbs the student's 2 mm surface error,
+the face's own variation and stray labels. A head with too few of either kind of point keeps the
+universal fit. :mod:`panohair.volume.under_hair` still shrinks the result where the hair's
+surface shows it too big. Measured (README): the hair volume's IoU with the truth on the standard
+and on held-out seeds, and the choices above (the skin band, ``min_y``) tried on seeds 1000–1009
+and checked on held-out ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
+
+from panohair.extract.head import HeadMesh
+from panohair.volume.scalp import ScalpModel
+
+__all__ = ["HEAD_FITS", "SHELL_GAP", "ShellFit", "fit_to_hair_shell", "place_head_model"]
+
+HEAD_FITS = ("shell", "universal")
+"""How a head model is placed per head: fitted to the hair's shell (this module), or the universal
+fit alone (the paper's); both are then shrunk under the hair where needed."""
+SHELL_GAP = 0.02
+"""Hair vertices this far from any skin (2 cm) are the shell's."""
+HUBER_SCALE = 0.003
+"""Residuals past 3 mm count linearly (the student's surface is 1.7–1.9 mm off the truth on average)."""
+AXIS_BOUNDS = (0.8, 1.25)
+"""The stretch allowed per axis (the family's semi-axes span about ±8 %)."""
+MAX_THICKNESS = 0.08
+"""The thickest hair the fit may explain (world units; the extrusion depth)."""
+MIN_POINTS = 50
+"""Fewer skin or shell points than this: the fit is not attempted."""
+
+
+@dataclass
+class ShellFit:
+    """axes (3,): the stretch; thickness: T; skin, shell: the points used; rms: of the residuals."""
+
+    axes: np.ndarray
+    thickness: float
+    skin: int
+    shell: int
+    rms: float
+
+
+def _pick(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    return points[rng.choice(len(points), n, replace=False)] if len(points) > n else points
+
+
+def fit_to_hair_shell(scalp: ScalpModel, head: HeadMesh, gap: float = SHELL_GAP, min_y: float = -0.05,
+                      threshold: float = 0.5, per_kind: int = 3000, seed: int = 0) -> tuple[ScalpModel, ShellFit | None]:
+    """The head model stretched about its centre to the head (module docstring), and the fit;
+    (``scalp``, None) when the head has fewer than :data:`MIN_POINTS` skin or shell points.
+
+    head: the student's head mesh (vertices (V, 3), hair (V,)); at most ``per_kind`` points of
+    each kind are drawn (with ``seed``), which keeps the fit under a second."""
+    v = np.asarray(head.vertices, np.float64)
+    is_hair = np.asarray(head.hair) >= threshold
+    if is_hair.sum() < MIN_POINTS or (~is_hair).sum() < MIN_POINTS:
+        return scalp, None
+    hair, skin = v[is_hair], v[~is_hair]
+    centre = np.asarray(scalp.centre, np.float64)
+    rng = np.random.default_rng(seed)
+    skin_pts = _pick(skin[skin[:, 1] > min_y], per_kind, rng)
+    # the shell's candidates, drawn before the distance query (the query over every hair vertex
+    # of a 512³ mesh took most of the fit's time)
+    crown = _pick(hair[hair[:, 1] > centre[1]], 4 * per_kind, rng)
+    far = cKDTree(skin).query(crown, distance_upper_bound=gap)[0] >= gap
+    shell_pts = _pick(crown[far], per_kind, rng)
+    if len(skin_pts) < MIN_POINTS or len(shell_pts) < MIN_POINTS:
+        return scalp, None
+    pts = np.concatenate([skin_pts, shell_pts])
+    is_shell = np.r_[np.zeros(len(skin_pts)), np.ones(len(shell_pts))]
+    h = 1e-3  # finite differences of the model's SDF (world units at the unstretched model)
+    offsets = np.concatenate([np.zeros((1, 3)), h * np.eye(3), -h * np.eye(3)])
+    memo: dict = {}
+
+    def evaluate(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The residuals (M,) and their Jacobian (M, 4) at theta = (a, T), from one stencil of
+        model SDF values: ∂d/∂a_i = ∂_i f · (−(p − c)_i / a_i²) / |∇_p f| (the normalisation taken
+        as constant: the residuals are exact, their Jacobian first order)."""
+        key = theta.tobytes()
+        if key not in memo:
+            a, thickness = theta[:3], theta[3]
+            q = centre + (pts - centre) / a
+            f = scalp.head_sdf((q[None] + offsets[:, None]).reshape(-1, 3).astype(np.float32))
+            f = f.astype(np.float64).reshape(len(offsets), -1)
+            grad_q = (f[1:4] - f[4:7]).T / (2 * h)
+            norm = np.maximum(np.linalg.norm(grad_q / a, axis=1), 1e-6)  # |∇_p f|
+            jac = np.empty((len(pts), 4))
+            jac[:, :3] = grad_q * (-(pts - centre) / a ** 2) / norm[:, None]
+            jac[:, 3] = -is_shell
+            memo.clear()
+            memo[key] = (f[0] / norm - thickness * is_shell, jac)
+        return memo[key]
+
+    lo, hi = AXIS_BOUNDS
+    sol = least_squares(lambda t: evaluate(t)[0], np.r_[np.ones(3), 0.02], jac=lambda t: evaluate(t)[1],
+                        bounds=([lo] * 3 + [0.0], [hi] * 3 + [MAX_THICKNESS]), loss="huber",
+                        f_scale=HUBER_SCALE, x_scale=np.r_[np.full(3, 0.05), 0.01])
+    fit = ShellFit(sol.x[:3].copy(), float(sol.x[3]), len(skin_pts), len(shell_pts),
+                   float(np.sqrt(np.mean(sol.fun ** 2))))
+    return scalp.stretched(fit.axes), fit
+
+
+def place_head_model(scalp: ScalpModel, head: HeadMesh, fit: str = "shell", under_hair: dict | None = None) -> ScalpModel:
+    """The head model for one head: the universal fit, stretched to the hair's shell when ``fit``
+    is "shell", then shrunk under the hair where needed (:func:`fit_under_hair`, with
+    ``under_hair`` as its keyword arguments)."""
+    from panohair.errors import require
+    from panohair.volume.under_hair import fit_under_hair
+
+    require(fit in HEAD_FITS, f"unknown head fit {fit!r}: choose one of {', '.join(HEAD_FITS)}")
+    if fit == "shell":
+        scalp, _ = fit_to_hair_shell(scalp, head)
+    return fit_under_hair(scalp, head, **(under_hair or {}))
