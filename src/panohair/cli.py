@@ -102,15 +102,28 @@ def _usage() -> str:
 
 def _one_line(tyro_output: str) -> str:
     """The first informative line of tyro's boxed error message."""
-    lines = []
+    lines: list[str | None] = []  # None: a rule across the box
     for raw in tyro_output.splitlines():
+        inner = raw.strip(" \t│┃")
+        if inner and set(inner) <= set("-─━"):
+            lines.append(None)
+            continue
         line = re.sub(r"^[\s│╭╰─┃]+|[\s│╮╯─┃]+$", "", raw)
-        if line and not set(line) <= set("-─━"):
+        if line:
             lines.append(line)
-    # tyro prints a title ("Value error", "Unrecognized options", …) then the message.
-    if len(lines) > 2 and lines[1].endswith(":"):  # "Missing from …:" names the argument next
-        return f"{lines[1]} {lines[2]}"
-    return lines[1] if len(lines) > 1 else (lines[0] if lines else "invalid arguments")
+    text = [line for line in lines if line is not None]
+    if len(text) < 2:
+        return text[0] if text else "invalid arguments"
+    # tyro prints a title ("Value error", "Unrecognized options", …) then the message, wrapped
+    # ("Expected one of ('shell'," / "'universal')."; "Missing from …:" names the argument next):
+    # its lines are joined up to a rule or the first that ends a sentence, three at most.
+    start = lines.index(text[1])
+    message = [text[1]]
+    for line in lines[start + 1:start + 3]:
+        if line is None or message[-1].endswith(".") or line.startswith(("For full helptext", "Argument helptext")):
+            break
+        message.append(line)
+    return " ".join(message)
 
 
 def _parse(cmd: Command, name: str, args: Sequence[str]):

@@ -70,6 +70,10 @@ def test_input_error_from_a_runner_is_one_line(monkeypatch, capsys):
 def test_one_line_condenses_tyro_boxes():
     box = "╭─ Value error ─╮\n│ Error parsing --seed: bad │\n│ ───── │\n│ more │\n╰───╯"
     assert _one_line(box) == "Error parsing --seed: bad"
+    # a message wrapped over two lines (tyro's own output for a bad choice) is joined
+    wrapped = (" Invalid choice \n ------ \n  invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell',   \n"
+               "  'universal').   \n  ------\n  For full helptext, run -c --help \n")
+    assert _one_line(wrapped) == "invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell', 'universal')."
 
 
 @pytest.mark.parametrize("command", [["generate", "--seed", "0"], ["extract", "--seed", "0"], ["grow", "--seed", "0"],
