@@ -1,7 +1,7 @@
 """Strand growth: seconds for 10,000 × 100 strands, and agreement with the synthetic teacher's truth.
 
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
-        [--checkpoint C | --truth-fields] [--rise-range LO HI]
+        [--checkpoint C | --truth-fields] [--rise-range LO HI] [--head-fit shell|universal]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -20,7 +20,8 @@ also its orientation head read at those points directly (the alternative the car
 and the strands' segments against that field at their midpoints (how closely growth follows it).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
-(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default).
+(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default); ``--head-fit
+universal`` roots them on the universal fit's head model instead of the one fitted per head.
 
 Baseline in the same run: the optimisation stage's time against growth's (how much the
 NeuralHaircut-style refinement costs), and the angles (to the true field and to the field they
@@ -88,6 +89,8 @@ def main() -> None:
     ap.add_argument("--truth-fields", action="store_true")
     ap.add_argument("--rise-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
                     help="shares of the hair's thickness between which strands rise (default: RISE_RANGE)")
+    ap.add_argument("--head-fit", choices=("shell", "universal"), default="shell",
+                    help="how the head model is placed per head (HeadOptions.head_fit)")
     args = ap.parse_args()
 
     from panohair.config import HeadOptions
@@ -108,7 +111,8 @@ def main() -> None:
     rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
     if not 0.0 <= rise_range[0] <= rise_range[1] <= 1.0:
         ap.error(f"--rise-range {rise_range[0]} {rise_range[1]}: need 0 <= LO <= HI <= 1")
-    setup = None if args.truth_fields else setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
+    setup = None if args.truth_fields else setup_extraction(
+        HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint, head_fit=args.head_fit))
     spec = GridSpec(args.resolution, 0.75)
     rows = []
     for seed in parse_seeds(args.seeds):
@@ -120,7 +124,7 @@ def main() -> None:
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
             head = HeadMesh(v, f, lab, ori, grid, spec)
-            scalp = place_head_model(procedural_scalp(), head)
+            scalp = place_head_model(procedural_scalp(), head, args.head_fit)
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
@@ -188,7 +192,8 @@ def main() -> None:
     mean = lambda k: float(np.mean([r[k] for r in rows]))
     grow_s = np.median([r["seconds"]["fields"] + r["seconds"]["roots"] + r["seconds"]["grow"] for r in rows])
     opt_s = np.median([r["seconds"]["optimize"] for r in rows])
-    what = "exact teacher fields" if args.truth_fields else "student"
+    what = ("exact teacher fields" if args.truth_fields else "student") + (
+        ", the universal fit's head model" if args.head_fit == "universal" else "")
     student_head = ("" if args.truth_fields else
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "

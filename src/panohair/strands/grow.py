@@ -34,12 +34,13 @@ RIDGE_GRADIENT = 0.7
 RISE_RANGE = (0.3, 0.9)
 """The shares of the hair's local thickness (0: the scalp model, 1: the outer surface) between
 which a strand's rise ends, drawn uniformly. The lower part of the hair volume is bounded by the
-scalp model, placed by the universal fit (6.4 mm RMS from the true heads): the least certain
-part of the volume, and the one where the orientations, seen at the outer surface and carried
-inward, have departed most from the truth. Strands laid there sat inside larger true skulls and
-followed a worse field: from 15–85 % to 30–90 % (the shipped student, seeds 1000–1019, README)
-the strands entering the true head past their rise went from 10.2 % to 6.3 % and their angle to
-the true field from 25.8° to 25.0°, for 1.2 points more of their points past the true hair.
+scalp model, placed from what the outer surface shows (when this range was chosen, by the
+universal fit alone, 6.4 mm RMS from the true heads): the least certain part of the volume, and
+the one where the orientations, seen at the outer surface and carried inward, have departed most
+from the truth. Strands laid there sat inside larger true skulls and followed a worse field:
+from 15–85 % to 30–90 % (the shipped student, seeds 1000–1019, README) the strands entering the
+true head past their rise went from 10.2 % to 6.3 % and their angle to the true field from 25.8°
+to 25.0°, for 1.2 points more of their points past the true hair.
 Every strand still crosses the lower layers in its rise."""
 
 
