@@ -196,8 +196,8 @@ class HeadOptions:
     """Extrusion depth of the hair surface toward the scalp (world units; must reach inside the head)."""
     head_fit: Literal["shell", "universal"] = "shell"
     """How the head model is placed per head: shell (the universal fit, then its three axes fitted
-    to the skin at the hairline and the hair's outer surface over the crown) or universal (the
-    paper's universal fit alone); both are then shrunk where the hair shows the model too big."""
+    to the visible skin above the jaw and the hair's outer surface over the crown) or universal
+    (the paper's universal fit alone); both are then shrunk where the hair shows the model too big."""
     device: str = "cpu"
     """Torch device."""
 

@@ -3,7 +3,7 @@
 Stages (each timed in the report): the teacher's tri-grid for z; the student's SDF on the
 extraction grid (sparse coarse-to-fine by default); marching cubes; hair labels and orientations
 at the vertices; the hair's outer surface; the scalp model (procedural, or a FLAME file) placed by
-the universal fit, fitted to the head's hairline skin and hair shell (:mod:`panohair.volume.head_fit`)
+the universal fit, fitted to the head's visible skin and hair shell (:mod:`panohair.volume.head_fit`)
 and shrunk where the hair's surface shows it too big (:mod:`panohair.volume.under_hair`); the
 extruded, head-subtracted hair volume. ``panohair extract`` runs them and
 writes the three PLYs; ``panohair generate`` reuses :func:`extract_latent` and goes on to strands.

@@ -28,8 +28,8 @@ synthetic family's is exactly even); the Huber scale absorbs the student's 2 mm 
 the face's own variation and stray labels. A head with too few of either kind of point keeps the
 universal fit. :mod:`panohair.volume.under_hair` still shrinks the result where the hair's
 surface shows it too big. Measured (README): the hair volume's IoU with the truth on the standard
-and on held-out seeds, and the choices above (the skin band, ``min_y``) tried on seeds 1000–1009
-and checked on held-out ones.
+and on held-out seeds, and the choices above (all the skin rather than a band below the hairline,
+``min_y``) tried on seeds 1000–1009 and checked on held-out ones.
 """
 
 from __future__ import annotations
@@ -40,8 +40,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
+from panohair.errors import require
 from panohair.extract.head import HeadMesh
 from panohair.volume.scalp import ScalpModel
+from panohair.volume.under_hair import fit_under_hair
 
 __all__ = ["HEAD_FITS", "SHELL_GAP", "ShellFit", "fit_to_hair_shell", "place_head_model"]
 
@@ -62,13 +64,10 @@ MIN_POINTS = 50
 
 @dataclass
 class ShellFit:
-    """axes (3,): the stretch; thickness: T; skin, shell: the points used; rms: of the residuals."""
+    """axes (3,): the stretch; thickness: T (world units)."""
 
     axes: np.ndarray
     thickness: float
-    skin: int
-    shell: int
-    rms: float
 
 
 def _pick(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -126,8 +125,7 @@ def fit_to_hair_shell(scalp: ScalpModel, head: HeadMesh, gap: float = SHELL_GAP,
     sol = least_squares(lambda t: evaluate(t)[0], np.r_[np.ones(3), 0.02], jac=lambda t: evaluate(t)[1],
                         bounds=([lo] * 3 + [0.0], [hi] * 3 + [MAX_THICKNESS]), loss="huber",
                         f_scale=HUBER_SCALE, x_scale=np.r_[np.full(3, 0.05), 0.01])
-    fit = ShellFit(sol.x[:3].copy(), float(sol.x[3]), len(skin_pts), len(shell_pts),
-                   float(np.sqrt(np.mean(sol.fun ** 2))))
+    fit = ShellFit(sol.x[:3].copy(), float(sol.x[3]))
     return scalp.stretched(fit.axes), fit
 
 
@@ -135,9 +133,6 @@ def place_head_model(scalp: ScalpModel, head: HeadMesh, fit: str = "shell", unde
     """The head model for one head: the universal fit, stretched to the hair's shell when ``fit``
     is "shell", then shrunk under the hair where needed (:func:`fit_under_hair`, with
     ``under_hair`` as its keyword arguments)."""
-    from panohair.errors import require
-    from panohair.volume.under_hair import fit_under_hair
-
     require(fit in HEAD_FITS, f"unknown head fit {fit!r}: choose one of {', '.join(HEAD_FITS)}")
     if fit == "shell":
         scalp, _ = fit_to_hair_shell(scalp, head)
