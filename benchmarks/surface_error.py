@@ -1,7 +1,7 @@
 """The student's surface against the teacher's true one, in millimetres (synthetic teacher).
 
     .venv/bin/python benchmarks/surface_error.py [--checkpoint C] [--seeds 1000-1004]
-        [--refit-sdf [--train-seeds 3000-3023] [--iterations 1000] [--fresh]]
+        [--refit-sdf [--train-seeds 3000-3023] [--iterations 1000] [--fresh]] [--feature-rule]
 
 The student's geometry is read at the synthetic teacher's TRUE surface points of ``--seeds``
 (crossings found by bisection between uniform box points, as the occupancy term finds them;
@@ -21,7 +21,14 @@ the residual at zero) directly to the teacher's TRUE signed distance (L1, target
 ±2 cm) at uniform and near-surface points of ``--train-seeds`` (four latents a step, features
 fixed) and reads it the same way. The student never sees the SDF in training (the occupancy term
 sees its sign, the density term a function of it); the refit asks whether regressing distances
-would place this trunk's surface better. Millimetres at 0.45 m per world unit
+would place this trunk's surface better.
+
+``--feature-rule`` asks what the features themselves say about the surface. At points scattered
+±4.5 mm along the true normal from the true surface points, it compares with the true SDF (a) the
+student's distance estimate s/|∇s| and (b) a fixed rule on the synthetic teacher's six tangent-plane
+distances (teachers/synthetic/teacher.py: channel 8p + 4·side of plane p, ×3 for the plane mean):
+the candidate nearest zero among the lines that hit the head. The rule has nothing learned in it;
+its error is what the features allow a decoder near the surface. Millimetres at 0.45 m per world unit
 (io/strands.PANOHEAD_METERS_PER_UNIT).
 """
 
@@ -39,7 +46,8 @@ from torch import nn
 from panohair.eval.evaluate import load_student, parse_seeds
 from panohair.io.strands import PANOHEAD_METERS_PER_UNIT
 from panohair.teachers.synthetic.params import latent_from_seed
-from panohair.teachers.synthetic.teacher import SyntheticTeacher
+from panohair.student.trigrid import sample_trigrid
+from panohair.teachers.synthetic.teacher import MISS_DISTANCE, SyntheticTeacher
 from panohair.train.trainer import box_points, near_surface_points, teacher_inside
 
 MM = PANOHEAD_METERS_PER_UNIT * 1e3
@@ -88,6 +96,48 @@ def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
     return out
 
 
+FEATURE_RULE_SPREAD = 0.01
+"""The near-surface points of ``--feature-rule`` lie up to this far (±4.5 mm) along the true normal."""
+
+
+def nearest_tangent_plane(trigrid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """(1, M): the synthetic teacher's hit distance nearest zero at points (1, M, 3), over the six
+    axis-aligned lines (three planes, two sides) that hit the head; MISS_DISTANCE where none does."""
+    f = sample_trigrid(trigrid, points) * 3  # each plane's block, undone from the plane mean
+    d = torch.stack([f[..., 8 * p + 4 * side] for p in range(3) for side in range(2)], dim=-1)
+    hits = d.abs() < MISS_DISTANCE * 0.99
+    pick = torch.where(hits, d.abs(), torch.full_like(d, float("inf"))).argmin(-1, keepdim=True)
+    nearest = d.gather(-1, pick)[..., 0]
+    return torch.where(hits.any(-1), nearest, torch.full_like(nearest, MISS_DISTANCE))
+
+
+def feature_rule_error(model, teacher, held: list[tuple], generator: torch.Generator) -> dict[str, dict]:
+    """Mean |estimate − true SDF| (mm) and the share of points whose sign is right, for the
+    student's s/|∇s| and :func:`nearest_tangent_plane`, all and hair points (module docstring)."""
+    est = {"student": [], "feature rule": []}
+    true_all, hair_all = [], []
+    for z, trigrid, surf, hair in held:
+        heads = teacher.heads(z)
+        _, n = heads.sdf_grad(surf)
+        n = torch.nn.functional.normalize(n, dim=-1)
+        u = (torch.rand(surf.shape[:2], generator=generator) * 2 - 1) * FEATURE_RULE_SPREAD
+        x = surf + u[..., None] * n
+        with torch.no_grad():
+            true_all.append(heads.sdf(x).flatten())
+            est["feature rule"].append(nearest_tangent_plane(trigrid, x).flatten())
+        s, grad = model.sdf_and_normal(trigrid, x)
+        est["student"].append((s / grad.norm(dim=-1).clamp_min(1e-9)).flatten())
+        hair_all.append(hair.flatten())
+    true, hair = torch.cat(true_all), torch.cat(hair_all)
+    out = {}
+    for name, parts in est.items():
+        e = torch.cat(parts)
+        out[name] = {part: {"error_mm": ((e - true)[m].abs().mean() * MM).item(),
+                            "sign_right": ((e > 0) == (true > 0))[m].float().mean().item()}
+                     for part, m in (("all", torch.ones_like(hair)), ("hair", hair))}
+    return out
+
+
 def fit_sdf(model, teacher, seeds: list[int], iterations: int, fresh: bool, per_step: int = 4,
                points: int = 4096, lr: float = 1e-3, lr_end: float = 1e-4) -> tuple[nn.Module, float]:
     """A copy of ``model`` whose geometry trunk and SDF head are fitted to the true SDF."""
@@ -96,9 +146,10 @@ def fit_sdf(model, teacher, seeds: list[int], iterations: int, fresh: bool, per_
         for layer in refit.mlp:
             if isinstance(layer, nn.Linear):
                 layer.reset_parameters()
-        nn.init.zeros_(refit.head_sdf.weight)
-        nn.init.zeros_(refit.head_sdf.bias)
-    params = list(refit.mlp.parameters()) + list(refit.head_sdf.parameters())
+        readout = refit.head_sdf if refit.config.sdf_experts == 0 else refit.sdf_readouts
+        nn.init.zeros_(readout.weight)
+        nn.init.zeros_(readout.bias)
+    params = refit.sdf_parameters()
     opt = torch.optim.Adam(params, lr=lr)
     g = torch.Generator().manual_seed(0)
     pool = []
@@ -136,6 +187,8 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=8192, help="true surface points per held-out seed")
     ap.add_argument("--iterations", type=int, default=1000)
     ap.add_argument("--fresh", action="store_true", help="refit from a re-initialised trunk")
+    ap.add_argument("--feature-rule", action="store_true",
+                    help="also compare the student with a fixed rule on the teacher's features")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
     torch.manual_seed(0)
@@ -166,6 +219,13 @@ def main() -> None:
     if "refit" in rows:
         ratio = rows["refit"]["hair"]["d_mean_mm"] / rows["student"]["hair"]["d_mean_mm"]
         print(f"refit / student, hair |d| mean: {ratio:.2f}")
+    if args.feature_rule:
+        rule = feature_rule_error(model, teacher, held, g)
+        rows["feature_rule"] = rule
+        print(f"points up to ±{FEATURE_RULE_SPREAD * MM:.1f} mm along the true normal, estimate against the true SDF")
+        for name, row in rule.items():
+            for part, r in row.items():
+                print(f"{name:12s} {part:6s} |error| {r['error_mm']:5.2f}mm  sign right {100 * r['sign_right']:5.1f} %")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)

@@ -139,6 +139,9 @@ class TrainConfig:
     """The segmenter's hair label (17 in BiSeNet/CelebAMask-HQ)."""
     hidden: int = 128
     """Width of the student's hidden layers."""
+    sdf_experts: int = 0
+    """0: the SDF read off the geometry trunk by one Linear (PanoHead's decoder shape, every shipped
+    student); K > 0: a gated mixture of K linear readouts of the features (student/model.py)."""
     device: str = "cpu"
     """Torch device (cuda under torchrun picks cuda:LOCAL_RANK)."""
 

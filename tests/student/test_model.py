@@ -169,3 +169,54 @@ def test_attribute_losses_do_not_reach_the_geometry_trunk():
     (out.hair_logit.sum() + out.orientation.sum()).backward()
     assert all(p.grad is None for p in model.mlp.parameters())
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.mlp_attributes.parameters())
+
+
+def test_mixture_readout_starts_as_the_sphere_and_trains_every_part():
+    # sdf_experts = K: a softmax gate over the trunk mixes K linear readouts of the features.
+    torch.manual_seed(0)
+    model = Student(StudentConfig(hidden=32, sdf_experts=4))
+    assert not hasattr(model, "head_sdf")
+    x = _points(lo=-0.45, hi=0.45)
+    tg = _trigrid(scale=3.0).requires_grad_(True)
+    assert torch.equal(model.sdf(tg, x), _sphere(model.config, x))
+    s, grad = model.sdf_and_normal(tg, x, create_graph=True)
+    ((grad.norm(dim=-1) - 1) ** 2).sum().backward(retain_graph=True)
+    # At init the gate's gradient is zero (every readout is zero), the readouts' is not.
+    assert model.sdf_readouts.weight.grad.abs().sum() > 0
+    model.zero_grad()
+    with torch.no_grad():
+        model.sdf_readouts.weight.normal_(0, 0.1)
+    model.sdf(tg, x).sum().backward()
+    for p in model.sdf_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0
+    assert tg.grad.abs().sum() > 0
+    ids = {id(p) for p in model.sdf_parameters()}
+    assert ids.isdisjoint(map(id, model.attribute_parameters()))
+    assert id(model.head_rgb.weight) not in ids
+
+
+def test_mixture_readout_selects_a_feature_channel_exactly():
+    # The reason for the mixture: with one gate saturated, s is that readout exactly, so a
+    # readout of one feature channel gives that channel's value to the features' own precision.
+    model = Student(StudentConfig(feature_dim=8, hidden=16, sdf_experts=2))
+    tg, x = _trigrid(n=1, c=8), _points(n=1, m=200, lo=-0.45, hi=0.45)
+    with torch.no_grad():
+        for m in (model.sdf_gate, model.sdf_readouts):
+            m.weight.zero_(); m.bias.zero_()
+        model.sdf_gate.bias[1] = 60.0
+        model.sdf_readouts.weight[1, 3] = 1.0  # channel 3
+        model.sdf_readouts.weight[1, 8] = -1.0  # cancels the sphere term
+    f = model._features(tg, x)
+    torch.testing.assert_close(model.sdf(tg, x), f[..., 3], atol=1e-5, rtol=0)
+
+
+def test_mixture_readout_config_round_trip_and_bad_count():
+    model = Student(StudentConfig(feature_dim=8, hidden=16, sdf_experts=3))
+    clone = Student.from_config_dict(json.loads(json.dumps(model.config_dict())))
+    clone.load_state_dict(model.state_dict())
+    assert clone.config.sdf_experts == 3
+    with pytest.raises(ValueError, match="sdf_experts"):
+        StudentConfig(sdf_experts=-1)
+    # A checkpoint of the plain readout does not load into the mixture (different tensors).
+    with pytest.raises(RuntimeError):
+        clone.load_state_dict(Student(StudentConfig(feature_dim=8, hidden=16)).state_dict())

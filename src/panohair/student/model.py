@@ -6,6 +6,7 @@ Architecture (two decoders of PanoHead's OSGDecoder shape, reference/panohead.md
     h_g = MLP_geometry(f)  [Linear → Softplus] × ``layers``        (N, M, H)
     h_a = MLP_attributes(f)                                         (N, M, H)
     s = |x − c0| − r0 + head_sdf(h_g)                 (N, M)      signed distance, negative inside
+        (or, with ``sdf_experts`` K > 0, + Σ_k softmax(gate(h_g))_k · readout_k([f, |x − c0| − r0]))
     c = sigmoid(head_rgb(h_g))                        (N, M, 3)   colour in [0, 1]
     ℓ = head_hair(h_a)                                (N, M)      hair logit (p = sigmoid(ℓ))
     o = normalise(head_orient(h_a))                   (N, M, 3)   unit 3D hair orientation
@@ -23,6 +24,17 @@ last (and only) layer starts at zero weight and bias, so at initialisation s(x) 
 the features vanish (beyond the [-0.5, 0.5]³ feature box the tri-grid reads zeros, the MLP outputs
 a constant and the residual is constant): extraction on [-0.75, 0.75]³ sees a sphere-like SDF
 there instead of spurious surfaces, and |∇s| = 1 away from the box.
+
+The SDF readout. PanoHead's shape reads the SDF off the trunk by one Linear (``sdf_experts`` = 0,
+the default and every shipped student so far). ``sdf_experts`` = K > 0 reads it instead as a
+mixture of K linear readouts of the features themselves (and of the sphere term, so a readout can
+cancel it), weighted by a softmax gate over the trunk: the trunk then only has to say *which*
+readout governs a point, and the readouts carry the distance at the features' own precision. Why:
+the synthetic teacher's features place the surface about three times more closely than the
+shipped student decodes it (``benchmarks/surface_error.py --feature-rule``), because a small
+smooth MLP learns slowly to *select* among feature channels. Measured from scratch with the
+warm-up terms alone (README, Known limits): the mixture's surface is closer after the same steps.
+The readouts start at zero, so the SDF still starts exactly as the sphere.
 
 Orientation semantics are sign-free: o and −o are the same line (DESIGN.md). The raw 3-vector is
 normalised (with a tiny floor so that a zero vector gives a finite result); every loss that uses o
@@ -53,7 +65,9 @@ class StudentConfig:
     """Hyper-parameters of :class:`Student` (all plain types, JSON-serialisable).
 
     feature_dim: tri-grid channels C (PanoHead: 32). hidden: MLP width. layers: number of hidden
-    layers (each Linear + Softplus; ≥ 1). sphere_centre, sphere_radius: the initial sphere of the
+    layers (each Linear + Softplus; ≥ 1). sdf_experts: 0 for the SDF read off the trunk by one
+    Linear (PanoHead's shape), K > 0 for a gated mixture of K linear readouts of the features
+    (module docstring). sphere_centre, sphere_radius: the initial sphere of the
     SDF (world units; a head-sized sphere slightly above and behind the origin). beta_init,
     beta_min: the SDF → density β (:class:`panohair.render.sdf2dens.SDF2Dens`). box_warp: the
     tri-grid's world extent (PanoHead: 1, features in [-0.5, 0.5]³). feature_scale: a constant
@@ -73,6 +87,7 @@ class StudentConfig:
     beta_min: float = 1e-4
     box_warp: float = 1.0
     feature_scale: float = 1.0
+    sdf_experts: int = 0
 
     def __post_init__(self) -> None:
         self.sphere_centre = tuple(float(v) for v in self.sphere_centre)
@@ -85,6 +100,8 @@ class StudentConfig:
             )
         if not self.sphere_radius > 0:
             raise ValueError(f"sphere_radius must be positive, got {self.sphere_radius}")
+        if self.sdf_experts < 0:
+            raise ValueError(f"sdf_experts must be 0 or positive, got {self.sdf_experts}")
         if not self.feature_scale > 0:
             raise ValueError(f"feature_scale must be positive, got {self.feature_scale}")
         if not self.box_warp > 0:
@@ -136,7 +153,8 @@ class Student(nn.Module):
         config: :class:`StudentConfig` (defaults when None).
 
     Parameters: ``mlp`` (the geometry trunk), ``mlp_attributes`` (the label and orientation
-    trunk), ``head_sdf``, ``head_rgb``, ``head_hair``, ``head_orient`` (one Linear each) and
+    trunk), ``head_sdf`` (or ``sdf_gate`` and ``sdf_readouts``), ``head_rgb``, ``head_hair``,
+    ``head_orient`` (one Linear each) and
     ``sdf2dens.rho`` (learnable β). The sphere centre is a non-persistent buffer (it lives in the
     config, not the state dict).
     """
@@ -155,13 +173,19 @@ class Student(nn.Module):
 
         self.mlp = trunk()
         self.mlp_attributes = trunk()
-        self.head_sdf = nn.Linear(cfg.hidden, 1)
+        if cfg.sdf_experts == 0:
+            self.head_sdf = nn.Linear(cfg.hidden, 1)
+            readout = self.head_sdf
+        else:
+            self.sdf_gate = nn.Linear(cfg.hidden, cfg.sdf_experts)
+            self.sdf_readouts = nn.Linear(cfg.feature_dim + 1, cfg.sdf_experts)
+            readout = self.sdf_readouts
         self.head_rgb = nn.Linear(cfg.hidden, 3)
         self.head_hair = nn.Linear(cfg.hidden, 1)
         self.head_orient = nn.Linear(cfg.hidden, 3)
         # Geometric initialisation: the residual starts at exactly zero, so s = sphere.
-        nn.init.zeros_(self.head_sdf.weight)
-        nn.init.zeros_(self.head_sdf.bias)
+        nn.init.zeros_(readout.weight)
+        nn.init.zeros_(readout.bias)
         self.register_buffer(
             "sphere_centre", torch.tensor(cfg.sphere_centre, dtype=torch.float32), persistent=False
         )
@@ -197,8 +221,18 @@ class Student(nn.Module):
         a = self.mlp_attributes(f)
         return self.head_hair(a)[..., 0], F.normalize(self.head_orient(a), dim=-1, eps=1e-12)
 
-    def _sdf_from_hidden(self, h: Tensor, points: Tensor) -> Tensor:
-        return self._sphere(points) + self.head_sdf(h)[..., 0]
+    def _sdf_from_hidden(self, f: Tensor, h: Tensor, points: Tensor) -> Tensor:
+        """s (N, M) from features f (N, M, C), the geometry trunk's h (N, M, H) and the points."""
+        sphere = self._sphere(points)
+        if self.config.sdf_experts == 0:
+            return sphere + self.head_sdf(h)[..., 0]
+        readouts = self.sdf_readouts(torch.cat([f, sphere[..., None]], dim=-1))  # (N, M, K)
+        return sphere + (torch.softmax(self.sdf_gate(h), dim=-1) * readouts).sum(-1)
+
+    def sdf_parameters(self) -> list[nn.Parameter]:
+        """The geometry trunk's and the SDF readout's parameters (not colour, not β)."""
+        heads = [self.head_sdf] if self.config.sdf_experts == 0 else [self.sdf_gate, self.sdf_readouts]
+        return [p for m in (self.mlp, *heads) for p in m.parameters()]
 
     def forward(self, trigrid: Tensor, points: Tensor) -> StudentOutput:
         """All outputs at world points.
@@ -212,7 +246,7 @@ class Student(nn.Module):
         h = self.mlp(f)
         hair_logit, orientation = self._attributes(f)
         return StudentOutput(
-            sdf=self._sdf_from_hidden(h, points),
+            sdf=self._sdf_from_hidden(f, h, points),
             rgb=torch.sigmoid(self.head_rgb(h)),
             hair_logit=hair_logit,
             orientation=orientation,
@@ -220,7 +254,8 @@ class Student(nn.Module):
 
     def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
         """Signed distance (N, M) at points (N, M, 3) (only the geometry trunk and the SDF head run)."""
-        return self._sdf_from_hidden(self.mlp(self._features(trigrid, points)), points)
+        f = self._features(trigrid, points)
+        return self._sdf_from_hidden(f, self.mlp(f), points)
 
     def hair_and_orientation(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """Hair probability (N, M) and unit orientation (N, M, 3) at points (N, M, 3): only the
@@ -230,8 +265,9 @@ class Student(nn.Module):
 
     def sdf_and_rgb(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""
-        h = self.mlp(self._features(trigrid, points))
-        return self._sdf_from_hidden(h, points), torch.sigmoid(self.head_rgb(h))
+        f = self._features(trigrid, points)
+        h = self.mlp(f)
+        return self._sdf_from_hidden(f, h, points), torch.sigmoid(self.head_rgb(h))
 
     def sdf_and_normal(
         self, trigrid: Tensor, points: Tensor, create_graph: bool = False

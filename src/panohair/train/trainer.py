@@ -358,7 +358,8 @@ class Trainer:
         self.teacher = teacher
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(cfg.seed)
-            self.model = Student(StudentConfig(hidden=cfg.hidden, feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
+            self.model = Student(StudentConfig(hidden=cfg.hidden, sdf_experts=cfg.sdf_experts,
+                                               feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
         if cfg.attributes_only:
             trained = set(map(id, self.model.attribute_parameters()))
             for p in self.model.parameters():
@@ -399,7 +400,7 @@ class Trainer:
 
         source, _ = load_student(path, self.device)
         if source.config_dict() != self.model.config_dict():
-            raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
+            raise InputError(f"{path}: the student configuration differs from this run's (--hidden, --sdf-experts)")
         self.model.load_state_dict(source.state_dict())
 
     def load(self, path: Path) -> None:
@@ -411,7 +412,7 @@ class Trainer:
                              "holds other parameters); start a new run with --init instead")
         saved = Student.from_config_dict(meta["student"]).config_dict()
         if saved != self.model.config_dict():
-            raise InputError(f"{path}: the student configuration differs from this run's (--hidden)")
+            raise InputError(f"{path}: the student configuration differs from this run's (--hidden, --sdf-experts)")
         load_state_strict(self.model, tensors, prefix="student.", source=str(path))
         optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
         self.step = int(meta["step"])
