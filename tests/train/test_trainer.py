@@ -284,3 +284,23 @@ def test_attributes_only_moves_the_label_and_orientation_heads_alone_and_resumes
 def test_attributes_only_with_a_warmup_is_a_one_line_error(tmp_path):
     with pytest.raises(InputError, match="pass --warmup-steps 0"):
         Trainer(small(tmp_path, attributes_only=True, warmup_steps=10), teacher=SyntheticTeacher(SMALL_TEACHER))
+
+
+def test_sdf_experts_train_resume_and_refuse_a_plain_students_weights(tmp_path):
+    # --sdf-experts K: warm-up steps lower the occupancy term with the mixture readout, the
+    # checkpoint records K, and a plain student's weights do not load into it.
+    from panohair.train.trainer import export_student
+
+    cfg = small(tmp_path / "mix", sdf_experts=3, warmup_steps=50, steps=50, lr=1e-3)
+    trainer = Trainer(cfg, teacher=SyntheticTeacher(SMALL_TEACHER))
+    rows = [trainer.train_step(batch_step=0) for _ in range(15)]
+    assert rows[-1]["raw/occupancy"] < 0.95 * rows[0]["raw/occupancy"], [r["raw/occupancy"] for r in rows]
+    trainer.save()
+    again = Trainer(replace(cfg, resume=True), teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert again.model.config.sdf_experts == 3 and again.step == 15
+    for k, v in trainer.model.state_dict().items():
+        assert torch.equal(again.model.state_dict()[k], v), k
+    Trainer(small(tmp_path / "plain", steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
+    plain = export_student(tmp_path / "plain" / "checkpoint", tmp_path / "plain_student")
+    with pytest.raises(InputError, match="--sdf-experts"):
+        Trainer(small(tmp_path / "other", init=plain, sdf_experts=3), teacher=SyntheticTeacher(SMALL_TEACHER))
