@@ -26,7 +26,7 @@ would place this trunk's surface better.
 ``--feature-rule`` asks what the features themselves say about the surface. At points scattered
 ±4.5 mm along the true normal from the true surface points, it compares with the true SDF (a) the
 student's distance estimate s/|∇s| and (b) a fixed rule on the synthetic teacher's six tangent-plane
-distances (teachers/synthetic/teacher.py: channel 8p + 4·side of plane p, ×3 for the plane mean):
+distances (teachers/synthetic/teacher.py ``hit_channel``, ×3 for the plane mean):
 the candidate nearest zero among the lines that hit the head. The rule has nothing learned in it;
 its error is what the features allow a decoder near the surface. Millimetres at 0.45 m per world unit
 (io/strands.PANOHEAD_METERS_PER_UNIT).
@@ -47,7 +47,7 @@ from panohair.eval.evaluate import load_student, parse_seeds
 from panohair.io.strands import PANOHEAD_METERS_PER_UNIT
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.student.trigrid import sample_trigrid
-from panohair.teachers.synthetic.teacher import MISS_DISTANCE, SyntheticTeacher
+from panohair.teachers.synthetic.teacher import MISS_DISTANCE, SyntheticTeacher, hit_channel
 from panohair.train.trainer import box_points, near_surface_points, teacher_inside
 
 MM = PANOHEAD_METERS_PER_UNIT * 1e3
@@ -104,7 +104,7 @@ def nearest_tangent_plane(trigrid: torch.Tensor, points: torch.Tensor) -> torch.
     """(1, M): the synthetic teacher's hit distance nearest zero at points (1, M, 3), over the six
     axis-aligned lines (three planes, two sides) that hit the head; MISS_DISTANCE where none does."""
     f = sample_trigrid(trigrid, points) * 3  # each plane's block, undone from the plane mean
-    d = torch.stack([f[..., 8 * p + 4 * side] for p in range(3) for side in range(2)], dim=-1)
+    d = torch.stack([f[..., hit_channel(p, side)] for p in range(3) for side in range(2)], dim=-1)
     hits = d.abs() < MISS_DISTANCE * 0.99
     pick = torch.where(hits, d.abs(), torch.full_like(d, float("inf"))).argmin(-1, keepdim=True)
     nearest = d.gather(-1, pick)[..., 0]
@@ -146,9 +146,7 @@ def fit_sdf(model, teacher, seeds: list[int], iterations: int, fresh: bool, per_
         for layer in refit.mlp:
             if isinstance(layer, nn.Linear):
                 layer.reset_parameters()
-        readout = refit.head_sdf if refit.config.sdf_experts == 0 else refit.sdf_readouts
-        nn.init.zeros_(readout.weight)
-        nn.init.zeros_(readout.bias)
+        refit.zero_sdf_residual()
     params = refit.sdf_parameters()
     opt = torch.optim.Adam(params, lr=lr)
     g = torch.Generator().manual_seed(0)

@@ -175,17 +175,13 @@ class Student(nn.Module):
         self.mlp_attributes = trunk()
         if cfg.sdf_experts == 0:
             self.head_sdf = nn.Linear(cfg.hidden, 1)
-            readout = self.head_sdf
         else:
             self.sdf_gate = nn.Linear(cfg.hidden, cfg.sdf_experts)
             self.sdf_readouts = nn.Linear(cfg.feature_dim + 1, cfg.sdf_experts)
-            readout = self.sdf_readouts
         self.head_rgb = nn.Linear(cfg.hidden, 3)
         self.head_hair = nn.Linear(cfg.hidden, 1)
         self.head_orient = nn.Linear(cfg.hidden, 3)
-        # Geometric initialisation: the residual starts at exactly zero, so s = sphere.
-        nn.init.zeros_(readout.weight)
-        nn.init.zeros_(readout.bias)
+        self.zero_sdf_residual()
         self.register_buffer(
             "sphere_centre", torch.tensor(cfg.sphere_centre, dtype=torch.float32), persistent=False
         )
@@ -221,7 +217,14 @@ class Student(nn.Module):
         a = self.mlp_attributes(f)
         return self.head_hair(a)[..., 0], F.normalize(self.head_orient(a), dim=-1, eps=1e-12)
 
-    def _sdf_from_hidden(self, f: Tensor, h: Tensor, points: Tensor) -> Tensor:
+    def zero_sdf_residual(self) -> None:
+        """The geometric initialisation: the layer that carries the SDF's residual (``head_sdf``,
+        or the mixture's ``sdf_readouts``) set to zero, so that s is the sphere exactly."""
+        layer = self.head_sdf if self.config.sdf_experts == 0 else self.sdf_readouts
+        nn.init.zeros_(layer.weight)
+        nn.init.zeros_(layer.bias)
+
+    def _sdf_readout(self, f: Tensor, h: Tensor, points: Tensor) -> Tensor:
         """s (N, M) from features f (N, M, C), the geometry trunk's h (N, M, H) and the points."""
         sphere = self._sphere(points)
         if self.config.sdf_experts == 0:
@@ -246,7 +249,7 @@ class Student(nn.Module):
         h = self.mlp(f)
         hair_logit, orientation = self._attributes(f)
         return StudentOutput(
-            sdf=self._sdf_from_hidden(f, h, points),
+            sdf=self._sdf_readout(f, h, points),
             rgb=torch.sigmoid(self.head_rgb(h)),
             hair_logit=hair_logit,
             orientation=orientation,
@@ -255,7 +258,7 @@ class Student(nn.Module):
     def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
         """Signed distance (N, M) at points (N, M, 3) (only the geometry trunk and the SDF head run)."""
         f = self._features(trigrid, points)
-        return self._sdf_from_hidden(f, self.mlp(f), points)
+        return self._sdf_readout(f, self.mlp(f), points)
 
     def hair_and_orientation(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """Hair probability (N, M) and unit orientation (N, M, 3) at points (N, M, 3): only the
@@ -267,7 +270,7 @@ class Student(nn.Module):
         """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""
         f = self._features(trigrid, points)
         h = self.mlp(f)
-        return self._sdf_from_hidden(f, h, points), torch.sigmoid(self.head_rgb(h))
+        return self._sdf_readout(f, h, points), torch.sigmoid(self.head_rgb(h))
 
     def sdf_and_normal(
         self, trigrid: Tensor, points: Tensor, create_graph: bool = False

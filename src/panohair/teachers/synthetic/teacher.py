@@ -67,6 +67,14 @@ LIGHTS = ((0.25, 0.5, 0.83), (-0.3, 0.45, -0.84))
 AMBIENT = 0.45
 BACKGROUND = 0.82
 MISS_DISTANCE = 0.1
+
+
+def hit_channel(plane: int, side: int) -> int:
+    """First channel of the four (d, m, o_u, o_v) that plane ``plane``'s lines hit from ``side``
+    (0: from −w, 1: from +w) fill; ``d`` is this channel (see the module docstring)."""
+    return 8 * plane + 4 * side
+
+
 POSITION_PLANES = ((0, 0, 0), (2, 0, 1), (2, 1, 2))
 """(plane, in-plane coordinate 0 = u / 1 = v, world axis) of the position channels 24 + axis:
 x as plane 0's u, y and z as plane 2's u and v (PLANE_AXES). Every channel, a constant too, is
@@ -403,7 +411,7 @@ class SyntheticTeacher:
                 d = torch.where(hit[..., None], d, miss)
                 lab = heads.hair_label(pts) * hit
                 o = flow["orientation"] * hit[..., None]
-                base = 8 * p + 4 * side
+                base = hit_channel(p, side)
                 block = torch.stack([d, lab[..., None].expand_as(d), o[..., au, None].expand_as(d),
                                      o[..., av, None].expand_as(d)], dim=1)  # (N, 4, e², 3)
                 feats[:, p, base: base + 4] = block.reshape(n, 4, e, e, 3).permute(0, 1, 4, 2, 3)
