@@ -1,0 +1,58 @@
+"""A student checkpoint with one run's geometry and another student's labels, orientations and colour.
+
+    .venv/bin/python benchmarks/graft_attributes.py GEOMETRY OUT [--attributes C]
+
+GEOMETRY is a training or student checkpoint (e.g. ``docs/training/sdf_experts/checkpoint``, a
+geometry warm-up alone, whose label and orientation trunk never trained); OUT gets its geometry
+trunk, SDF readout and β, with the attribute trunk, label, orientation and colour heads of
+``--attributes`` (the shipped student by default). The colour head reads the geometry trunk, so
+on a new trunk it is untrained: the result is for measuring a geometry with the labels and
+orientations it would be read with (README, Known limits: the mixture readout), not for shipping.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from panohair.errors import InputError
+from panohair.eval.evaluate import SHIPPED_CHECKPOINT
+from panohair.io.checkpoints import load_checkpoint, save_checkpoint
+
+GRAFTED = ("student.mlp_attributes.", "student.head_hair.", "student.head_orient.", "student.head_rgb.")
+"""Tensors taken from ``--attributes``; everything else comes from GEOMETRY."""
+KINDS = ("panohair-student-training", "panohair-student")
+
+
+def graft(geometry: Path, attributes: Path, out: Path) -> Path:
+    tensors, meta = load_checkpoint(geometry)
+    donor, donor_meta = load_checkpoint(attributes)
+    for path, m in ((geometry, meta), (attributes, donor_meta)):
+        if m.get("kind") not in KINDS:
+            raise InputError(f"{path} is not a panohair student or training checkpoint")
+    mine = {k: v for k, v in tensors.items() if k.startswith("student.") and not k.startswith(GRAFTED)}
+    theirs = {k: v for k, v in donor.items() if k.startswith(GRAFTED)}
+    shapes = {k: tuple(v.shape) for k, v in tensors.items() if k.startswith(GRAFTED)}
+    if shapes != {k: tuple(v.shape) for k, v in theirs.items()}:
+        raise InputError(f"{attributes}: its attribute trunk does not fit {geometry}'s student (--hidden, feature_dim)")
+    info = {"kind": "panohair-student", "student": meta["student"], "step": meta.get("step"),
+            "teacher": meta.get("teacher"), "train": meta.get("train"), "last_logged": None,
+            "note": f"geometry from {geometry}; attribute trunk, label, orientation and colour heads from {attributes}"}
+    return save_checkpoint(out, {**mine, **theirs}, info)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("geometry", type=Path)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--attributes", type=Path, default=SHIPPED_CHECKPOINT)
+    args = ap.parse_args()
+    try:
+        print("wrote", graft(args.geometry, args.attributes, args.out))
+    except InputError as e:
+        sys.exit(f"error: {e}")
+
+
+if __name__ == "__main__":
+    main()
