@@ -76,10 +76,11 @@ class TrainConfig:
     tangential: bool = True
     """Use the tangential loss L_tan (off for the ablation)."""
     attributes_only: bool = False
-    """Train the label and orientation trunk and heads alone (hair BCE, L_tan, L_proj) with the
-    geometry (SDF, colour, β) frozen: the student's surface points come from a render without
-    gradients and the geometry's terms are not computed. For refining a distilled student's
-    orientations without the distillation wearing its geometry down; needs --warmup-steps 0."""
+    """Train what reads a frozen geometry alone: the label and orientation trunk and heads (hair
+    BCE, L_tan, L_proj) and the colour head (image MSE), with the SDF (geometry trunk, readout)
+    and β frozen, so the density, occupancy and eikonal terms are not computed. For refining a
+    distilled student's labels and orientations, or fitting them and the colour to a geometry
+    trained alone, without the distillation wearing that geometry down; needs --warmup-steps 0."""
     student_resolution: int = 64
     """Student render size (full images, one ray per pixel)."""
     teacher_resolution: int = 256

@@ -192,7 +192,8 @@ def test_mixture_readout_starts_as_the_sphere_and_trains_every_part():
     assert tg.grad.abs().sum() > 0
     ids = {id(p) for p in model.sdf_parameters()}
     assert ids.isdisjoint(map(id, model.attribute_parameters()))
-    assert id(model.head_rgb.weight) not in ids
+    assert ids.isdisjoint(map(id, model.appearance_parameters()))
+    assert id(model.head_rgb.weight) not in ids and id(model.head_rgb.weight) in set(map(id, model.appearance_parameters()))
 
 
 def test_mixture_readout_selects_a_feature_channel_exactly():

@@ -259,19 +259,20 @@ def test_a_learning_rate_that_is_not_positive_is_a_one_line_error(tmp_path, caps
     assert not (tmp_path / "checkpoint.json").exists()
 
 
-def test_attributes_only_moves_the_label_and_orientation_heads_alone_and_resumes_exactly(tmp_path):
-    """--attributes-only: the geometry (trunk, SDF and colour heads, β) stays bit-equal, the label
-    and orientation heads learn (their loss falls on a repeated batch), only their terms are
-    logged, and a resumed run ends bit-equal to an uninterrupted one."""
+def test_attributes_only_moves_the_label_orientation_and_colour_heads_alone_and_resumes_exactly(tmp_path):
+    """--attributes-only: the geometry (trunk, SDF readout, β) stays bit-equal, the label,
+    orientation and colour heads learn (their loss falls on a repeated batch), only their terms
+    are logged, and a resumed run ends bit-equal to an uninterrupted one."""
     trainer = Trainer(small(tmp_path / "t", attributes_only=True, lr=2e-3), teacher=SyntheticTeacher(SMALL_TEACHER))
     before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
     rows = [trainer.train_step(batch_step=0) for _ in range(10)]
-    assert {k for k in rows[0] if k.startswith("raw/")} == {"raw/hair", "raw/tangential", "raw/projection"}
+    assert {k for k in rows[0] if k.startswith("raw/")} == {"raw/image", "raw/hair", "raw/tangential", "raw/projection"}
     assert rows[-1]["loss"] < rows[0]["loss"], [r["loss"] for r in rows]
+    assert rows[-1]["raw/image"] < rows[0]["raw/image"], [r["raw/image"] for r in rows]
     after = trainer.model.state_dict()
     moved = {k for k in before if not torch.equal(before[k], after[k])}
-    assert moved and all(k.startswith(("mlp_attributes.", "head_hair.", "head_orient.")) for k in moved), moved
-    assert any(k.startswith("head_orient.") for k in moved) and any(k.startswith("head_hair.") for k in moved)
+    assert moved and all(k.startswith(("mlp_attributes.", "head_hair.", "head_orient.", "head_rgb.")) for k in moved), moved
+    assert all(any(k.startswith(h) for k in moved) for h in ("head_orient.", "head_hair.", "head_rgb."))
 
     straight = Trainer(small(tmp_path / "a", attributes_only=True), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
     Trainer(small(tmp_path / "b", attributes_only=True, steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()

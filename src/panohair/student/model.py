@@ -296,8 +296,13 @@ class Student(nn.Module):
         return s, grad
 
     def attribute_parameters(self) -> list[nn.Parameter]:
-        """The parameters of the label and orientation trunk and heads (``--attributes-only``)."""
+        """The parameters of the label and orientation trunk and heads."""
         return [*self.mlp_attributes.parameters(), *self.head_hair.parameters(), *self.head_orient.parameters()]
+
+    def appearance_parameters(self) -> list[nn.Parameter]:
+        """What reads a fixed geometry (``--attributes-only``): the label and orientation trunk and
+        heads, and the colour head (which reads the geometry trunk but does not shape the SDF)."""
+        return [*self.attribute_parameters(), *self.head_rgb.parameters()]
 
     def density(self, sdf: Tensor) -> Tensor:
         """Density σ (...) of SDF values (...) with the learnable β (paper Eq. 1 applied to −s)."""

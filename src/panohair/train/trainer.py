@@ -250,16 +250,17 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     """The loss terms of one step. trigrid: (B, 3, 32, D, H, W); cameras (B·k, 25), k views per
     latent with the rendered (first) view first; targets from :func:`teacher_targets`.
 
-    With ``cfg.attributes_only`` the render runs without gradients and only the terms of the
-    label and orientation heads (hair, tangential, projection) are returned."""
+    With ``cfg.attributes_only`` the geometry is frozen (the trainer gives only
+    :meth:`Student.appearance_parameters` to the optimiser): the render then carries gradients to
+    the colour head alone, and the terms are the image MSE and those of the label and orientation
+    heads (hair, tangential, projection)."""
     n_lat, s = z.shape[0], cfg.student_resolution
     geometry = not cfg.attributes_only
     k = cameras.shape[0] // n_lat
     first = torch.arange(n_lat, device=cameras.device) * k  # index of each latent's first view
     origins, dirs = camera_rays(cameras[first], s)
-    with torch.set_grad_enabled(geometry and torch.is_grad_enabled()):
-        out = render_rays(model.field(trigrid), origins, dirs, n_coarse=cfg.coarse_samples,
-                          n_fine=cfg.fine_samples, generator=generator, activation=model.sdf2dens)
+    out = render_rays(model.field(trigrid), origins, dirs, n_coarse=cfg.coarse_samples,
+                      n_fine=cfg.fine_samples, generator=generator, activation=model.sdf2dens)
     background = getattr(teacher, "background", 0.0)
     rgb = out.values["rgb"] + (1 - out.opacity[..., None]) * background
     image = rgb.transpose(1, 2).reshape(n_lat, 3, s, s)
@@ -285,7 +286,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
         if cfg.occupancy > 0:
             terms["occupancy"] = occupancy_term(model, teacher, z, trigrid, origins, dirs, out, float(beta),
                                                 generator, cfg.near_surface)
-        terms["image"] = image_mse(image, targets["image"][first])
+    terms["image"] = image_mse(image, targets["image"][first])
     # Labels are learnt where the student has a surface; the silhouette itself is the image and
     # density terms' job (a missed pixel has no label to correct).
     terms["hair"] = hair_bce(hair_prob, hair_target, valid=hit.float())
@@ -361,7 +362,7 @@ class Trainer:
             self.model = Student(StudentConfig(hidden=cfg.hidden, sdf_experts=cfg.sdf_experts,
                                                feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
         if cfg.attributes_only:
-            trained = set(map(id, self.model.attribute_parameters()))
+            trained = set(map(id, self.model.appearance_parameters()))
             for p in self.model.parameters():
                 p.requires_grad_(id(p) in trained)
         self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad], lr=cfg.lr)
