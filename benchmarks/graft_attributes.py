@@ -1,13 +1,15 @@
 """A student checkpoint with one run's geometry and another student's labels, orientations and colour.
 
-    .venv/bin/python benchmarks/graft_attributes.py GEOMETRY OUT [--attributes C]
+    .venv/bin/python benchmarks/graft_attributes.py GEOMETRY OUT --attributes C
 
 GEOMETRY is a training or student checkpoint (e.g. ``docs/training/sdf_experts/checkpoint``, a
 geometry warm-up alone, whose label and orientation trunk never trained); OUT gets its geometry
 trunk, SDF readout and β, with the attribute trunk, label, orientation and colour heads of
-``--attributes`` (the shipped student by default). The colour head reads the geometry trunk, so
-on a new trunk it is untrained: the result is for measuring a geometry with the labels and
-orientations it would be read with (README, Known limits: the mixture readout), not for shipping.
+``--attributes`` (the eighth student's start was the seventh's, ``docs/training/orientation/student``).
+The colour head reads the geometry trunk, so on a new trunk it is untrained: the result measures
+a geometry with the labels and orientations it would be read with, and is the start of an
+``--attributes-only`` run that fits them and the colour to it (README, Known limits), not a
+student to ship as it is.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ import sys
 from pathlib import Path
 
 from panohair.errors import InputError
-from panohair.eval.evaluate import SHIPPED_CHECKPOINT
 from panohair.io.checkpoints import load_checkpoint, save_checkpoint
 
 GRAFTED = ("student.mlp_attributes.", "student.head_hair.", "student.head_orient.", "student.head_rgb.")
@@ -46,7 +47,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("geometry", type=Path)
     ap.add_argument("out", type=Path)
-    ap.add_argument("--attributes", type=Path, default=SHIPPED_CHECKPOINT)
+    ap.add_argument("--attributes", type=Path, required=True)
     args = ap.parse_args()
     try:
         print("wrote", graft(args.geometry, args.attributes, args.out))
