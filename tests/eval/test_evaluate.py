@@ -65,6 +65,7 @@ def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path,
     merged = json.loads((tmp_path / "merged" / "metrics.json").read_text())
     assert merged["figures"] == pytest.approx(figures.to_dict(), rel=1e-12)
     assert [r["seed"] for r in merged["per_seed"]] == [1000, 1001] and merged["config"]["seeds"] == "1001,1000"
+    assert merged["config"]["out"] == str(tmp_path / "merged")
 
     (tmp_path / "other.json").write_text(json.dumps({"config": dict(config, resolution="80"), "per_seed": [
         dict(rows[1], seed=1002)], "checkpoint_step": 1}))

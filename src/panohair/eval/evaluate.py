@@ -329,6 +329,7 @@ def run(cfg: EvalConfig) -> dict:
     require(not (cfg.merge and cfg.ablation), "--merge and --ablation cannot be combined")
     if cfg.merge:
         report = merge_reports(list(cfg.merge))
+        report["config"]["out"] = str(cfg.out)  # the merge's own folder, not the first shard's
         return _write_report(ensure_dir(cfg.out), report, EvalFigures.from_dict(report["figures"]))
     seeds = parse_seeds(cfg.seeds)
     device = resolve_device(cfg.device)
