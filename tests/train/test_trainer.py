@@ -45,8 +45,11 @@ def test_resume_gives_the_same_losses_as_an_uninterrupted_run(tmp_path):
 
 def test_resume_refuses_a_different_student(tmp_path):
     Trainer(small(tmp_path, steps=1), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
-    with pytest.raises(InputError, match="student configuration differs"):
+    # the message says what the checkpoint has, as the option that sets it
+    with pytest.raises(InputError, match=r"student configuration differs.*it has --hidden 32 \(this run 16\)"):
         Trainer(small(tmp_path, resume=True, hidden=16), teacher=SyntheticTeacher(SMALL_TEACHER))
+    with pytest.raises(InputError, match=r"it has --sdf-experts 0 \(this run 4\)"):
+        Trainer(small(tmp_path, resume=True, sdf_experts=4), teacher=SyntheticTeacher(SMALL_TEACHER))
 
 
 def test_export_student_keeps_the_weights_and_drops_the_optimiser(tmp_path):

@@ -169,6 +169,17 @@ def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, coun
     return surface + noise * found[:, None, None]
 
 
+def _require_same_student(path: Path, saved: dict, mine: dict) -> None:
+    """InputError naming each student setting where the checkpoint at ``path`` differs from this
+    run's, as the option that sets it (a resumed or initialised run takes the student's shape from
+    its options, not from the checkpoint, so the message says what to pass)."""
+    options = {"hidden": "--hidden", "sdf_experts": "--sdf-experts"}  # the student's train options
+    diff = [k for k in mine if saved.get(k) != mine[k]]
+    if diff:
+        said = ", ".join(f"{options.get(k, 'student ' + k)} {saved.get(k)} (this run {mine[k]})" for k in diff)
+        raise InputError(f"{path}: the student configuration differs from this run's: it has {said}")
+
+
 def phase_learning_rate(step: int, cfg: TrainConfig) -> float:
     """The learning rate of optimisation step ``step`` (0-based): ``cfg.lr`` throughout, or with
     ``cfg.lr_end`` a half-cosine from ``lr`` at the first step of the step's phase (the warm-up
@@ -400,8 +411,7 @@ class Trainer:
         from panohair.eval.evaluate import load_student
 
         source, _ = load_student(path, self.device)
-        if source.config_dict() != self.model.config_dict():
-            raise InputError(f"{path}: the student configuration differs from this run's (--hidden, --sdf-experts)")
+        _require_same_student(path, source.config_dict(), self.model.config_dict())
         self.model.load_state_dict(source.state_dict())
 
     def load(self, path: Path) -> None:
@@ -411,9 +421,7 @@ class Trainer:
         if meta.get("train", {}).get("attributes_only", "False") != str(self.cfg.attributes_only):
             raise InputError(f"{path}: --attributes-only differs from the run it resumes (its optimiser "
                              "holds other parameters); start a new run with --init instead")
-        saved = Student.from_config_dict(meta["student"]).config_dict()
-        if saved != self.model.config_dict():
-            raise InputError(f"{path}: the student configuration differs from this run's (--hidden, --sdf-experts)")
+        _require_same_student(path, Student.from_config_dict(meta["student"]).config_dict(), self.model.config_dict())
         load_state_strict(self.model, tensors, prefix="student.", source=str(path))
         optimizer_state_from_tensors(self.optimizer, tensors, meta["optimizer"])
         self.step = int(meta["step"])
