@@ -29,8 +29,11 @@ from panohair.volume.scalp import ScalpModel
 
 __all__ = ["HAIRLINE_BAND", "MIN_HAIR_THICKNESS", "SHALLOW_SHARE", "depth_under_surface", "fit_under_hair"]
 
-MIN_HAIR_THICKNESS = 0.008
-"""How far under the hair's outer surface the scalp must lie (world units ≈ metres: 8 mm)."""
+MIN_HAIR_THICKNESS = 0.004
+"""How far under the hair's outer surface the scalp must lie (world units ≈ metres: 4 mm, the
+synthetic family's thinnest hair). It was 8 mm with the universal fit alone; after the fit to the
+hair's shell, 8 mm shrank right models under thin hair (5 mm) on 8 of the 100 standard seeds and
+3 of 40 held-out ones, and 4 mm raised the IoU on 7 and 3 of them (README, Known limits)."""
 SHALLOW_SHARE = 0.10
 """The share of the scalp vertices under the hair allowed to lie shallower (first 5 %, which on
 held-out seeds shrank right models as often as wrong ones: README, Known limits)."""
