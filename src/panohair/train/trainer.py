@@ -25,7 +25,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 
 import torch
@@ -173,10 +173,11 @@ def _require_same_student(path: Path, saved: dict, mine: dict) -> None:
     """InputError naming each student setting where the checkpoint at ``path`` differs from this
     run's, as the option that sets it (a resumed or initialised run takes the student's shape from
     its options, not from the checkpoint, so the message says what to pass)."""
-    options = {"hidden": "--hidden", "sdf_experts": "--sdf-experts"}  # the student's train options
+    options = {f.name for f in fields(TrainConfig)}  # the student settings a train option sets
     diff = [k for k in mine if saved.get(k) != mine[k]]
     if diff:
-        said = ", ".join(f"{options.get(k, 'student ' + k)} {saved.get(k)} (this run {mine[k]})" for k in diff)
+        said = ", ".join(f"{'--' + k.replace('_', '-') if k in options else 'student ' + k} {saved.get(k)} "
+                         f"(this run {mine[k]})" for k in diff)
         raise InputError(f"{path}: the student configuration differs from this run's: it has {said}")
 
 

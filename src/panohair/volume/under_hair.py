@@ -32,7 +32,7 @@ __all__ = ["HAIRLINE_BAND", "MIN_HAIR_THICKNESS", "SHALLOW_SHARE", "depth_under_
 MIN_HAIR_THICKNESS = 0.004
 """How far under the hair's outer surface the scalp must lie (world units ≈ metres: 4 mm, the
 synthetic family's thinnest hair). It was 8 mm with the universal fit alone; after the fit to the
-hair's shell, 8 mm shrank right models under thin hair (5 mm) on 8 of the 100 standard seeds and
+hair's shell, 8 mm shrank models under thin hair (5–7 mm), already too small, on 8 of the 100 standard seeds and
 3 of 40 held-out ones, and 4 mm raised the IoU on 7 and 3 of them (README, Known limits)."""
 SHALLOW_SHARE = 0.10
 """The share of the scalp vertices under the hair allowed to lie shallower (first 5 %, which on
