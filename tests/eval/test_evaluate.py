@@ -33,6 +33,8 @@ def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
     assert a == b
     assert 0.0 <= a["iou"] <= 1.0 and a["chamfer"] > 0
     assert (tmp_path / "a" / "metrics.md").read_text().startswith("| Model")
+    sidecar = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
+    assert json.loads((tmp_path / "a" / "metrics.json").read_text())["checkpoint_sha256"] == sidecar["sha256"]
 
 
 def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path, capsys):
@@ -84,6 +86,17 @@ def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path,
                                 "does not exist")):
         assert what in line
     assert not (tmp_path / "never").exists()
+
+    # the same path (here the default, None) at the same step, but different bytes: refused
+    for name, digest in (("a", "aa" * 32), ("b", "bb" * 32)):
+        report = json.loads(shards[name == "b"].read_text())
+        (tmp_path / f"{name}.json").write_text(json.dumps(dict(report, checkpoint_sha256=digest)))
+    assert main(["eval", "--merge", str(tmp_path / "a.json"), str(tmp_path / "b.json"), "--out", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "evaluated different checkpoints (sha256 aaaaaaaaaaaa, bbbbbbbbbbbb)" in err[0]
+    # a report from before the digest was recorded merges with one that has it, which the result keeps
+    assert main(["eval", "--merge", str(tmp_path / "a.json"), str(shards[1]), "--out", str(tmp_path / "kept")]) == 0
+    assert json.loads((tmp_path / "kept" / "metrics.json").read_text())["checkpoint_sha256"] == "aa" * 32
 
 
 def test_eval_bad_input(tmp_path, capsys):

@@ -39,7 +39,7 @@ from panohair.eval.metrics import (
 from panohair.geometry.cameras import standard_views
 from panohair.geometry.projection import project_orientations
 from panohair.io.atomic import atomic_path, ensure_dir, write_text
-from panohair.io.checkpoints import load_checkpoint, load_state_strict
+from panohair.io.checkpoints import checkpoint_paths, load_checkpoint, load_state_strict
 from panohair.progress import track
 from panohair.render.rays import camera_rays
 from panohair.render.surface import find_surface
@@ -82,6 +82,13 @@ def load_student(path: Path | None, device) -> tuple[Student, dict]:
     load_state_strict(model, tensors, prefix="student.", source=str(path))
     model.eval()
     return model, meta
+
+
+def checkpoint_sha256(path: Path | None) -> str:
+    """The sha256 of a student checkpoint's tensor file, as its sidecar records it (the shipped
+    one when ``path`` is None); :func:`load_student` has verified it by then."""
+    _, sidecar = checkpoint_paths(SHIPPED_CHECKPOINT if path is None else path)
+    return json.loads(sidecar.read_text())["sha256"]
 
 
 def _teacher_views(teacher, seed: int, cams: Tensor, resolution: int, cache: Path | None) -> dict[str, Tensor]:
@@ -240,9 +247,15 @@ def merge_reports(paths: list[Path]) -> dict:
                     f"--merge: {path} has {key} {report['config'].get(key)}, not {first['config'].get(key)}")
         require(report.get("checkpoint_step") == first.get("checkpoint_step"),
                 f"--merge: {path} evaluated checkpoint step {report.get('checkpoint_step')}, not {first.get('checkpoint_step')}")
+    # The checkpoint's bytes, where recorded: a path (or the default, recorded as None) names
+    # different students over time, so it alone does not tell two students apart.
+    digests = {rep["checkpoint_sha256"] for _, rep in reports if rep.get("checkpoint_sha256")}
+    require(len(digests) <= 1, "--merge: the reports evaluated different checkpoints (sha256 "
+            + ", ".join(sorted(d[:12] for d in digests)) + ")")
     rows = sorted((r for _, rep in reports for r in rep["per_seed"]), key=lambda r: r["seed"])
     config = dict(first["config"], seeds=",".join(rep["config"].get("seeds", "?") for _, rep in reports))
     return {"command": "eval", "config": config, "checkpoint_step": first.get("checkpoint_step"),
+            "checkpoint_sha256": next(iter(digests), None),
             "figures": pooled_figures(rows).to_dict(), "merged": [str(p) for p in paths],
             "seconds": round(sum(rep.get("seconds", 0.0) for _, rep in reports), 2), "per_seed": rows}
 
@@ -344,7 +357,8 @@ def run(cfg: EvalConfig) -> dict:
     t0 = time.perf_counter()
     figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache)
     report = {"command": "eval", "config": {k: str(v) for k, v in asdict(cfg).items()},
-              "checkpoint_step": meta.get("step"), "figures": figures.to_dict(),
+              "checkpoint_step": meta.get("step"), "checkpoint_sha256": checkpoint_sha256(cfg.checkpoint),
+              "figures": figures.to_dict(),
               "seconds": round(time.perf_counter() - t0, 2), "per_seed": rows}
     return _write_report(out, report, figures)
 
