@@ -20,6 +20,7 @@ from pathlib import Path
 
 from panohair.errors import InputError
 from panohair.io.checkpoints import load_checkpoint, save_checkpoint
+from panohair.train.trainer import student_checkpoint_info
 
 GRAFTED = ("student.mlp_attributes.", "student.head_hair.", "student.head_orient.", "student.head_rgb.")
 """Tensors taken from ``--attributes``; everything else comes from GEOMETRY."""
@@ -37,9 +38,8 @@ def graft(geometry: Path, attributes: Path, out: Path) -> Path:
     shapes = {k: tuple(v.shape) for k, v in tensors.items() if k.startswith(GRAFTED)}
     if shapes != {k: tuple(v.shape) for k, v in theirs.items()}:
         raise InputError(f"{attributes}: its attribute trunk does not fit {geometry}'s student (--hidden, feature_dim)")
-    info = {"kind": "panohair-student", "student": meta["student"], "step": meta.get("step"),
-            "teacher": meta.get("teacher"), "train": meta.get("train"), "last_logged": None,
-            "note": f"geometry from {geometry}; attribute trunk, label, orientation and colour heads from {attributes}"}
+    info = student_checkpoint_info(
+        meta, f"geometry from {geometry}; attribute trunk, label, orientation and colour heads from {attributes}")
     return save_checkpoint(out, {**mine, **theirs}, info)
 
 

@@ -26,18 +26,18 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=1e-5)
     args = ap.parse_args()
     from panohair.eval.evaluate import load_student
-    from panohair.io.checkpoints import load_checkpoint, save_checkpoint
+    from panohair.io.checkpoints import save_checkpoint
     from panohair.student.widen import duplicate_sdf_experts
     from panohair.teachers.registry import seed_latent
     from panohair.teachers.synthetic.teacher import SyntheticTeacher
+    from panohair.train.trainer import student_checkpoint_info
 
     try:
-        model, _ = load_student(args.checkpoint, "cpu")
+        model, meta = load_student(args.checkpoint, "cpu")
         grown = duplicate_sdf_experts(model, args.noise)
-        _, meta = load_checkpoint(args.checkpoint)
-        info = {"kind": "panohair-student", "student": grown.config_dict(), "step": meta.get("step"),
-                "teacher": meta.get("teacher"), "train": meta.get("train"), "last_logged": None,
-                "note": f"{args.checkpoint} with each SDF expert duplicated (readout noise {args.noise})"}
+        info = student_checkpoint_info(
+            meta, f"{args.checkpoint} with each SDF expert duplicated (readout noise {args.noise})",
+            student=grown.config_dict())
         path = save_checkpoint(args.out, {f"student.{k}": v for k, v in grown.state_dict().items()}, info)
     except InputError as e:
         sys.exit(f"error: {e}")

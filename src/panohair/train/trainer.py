@@ -611,6 +611,17 @@ class Trainer:
         line_plot(self.out / "loss_curve.png", curves, title=f"training loss (weighted terms), {self.out}")
 
 
+def student_checkpoint_info(meta: dict, note: str, student: dict | None = None,
+                            last_logged: dict | None = None) -> dict:
+    """The metadata of a student-only checkpoint derived from a training or student checkpoint's
+    ``meta``: its configuration (``student`` overrides it, for a changed shape), step, teacher and
+    training options carried over, ``note`` saying how it was made, ``last_logged`` the training
+    row that describes these weights (None for weights no run produced as they are)."""
+    return {"kind": "panohair-student", "student": meta["student"] if student is None else student,
+            "step": meta.get("step"), "teacher": meta.get("teacher"), "train": meta.get("train"),
+            "note": note, "last_logged": last_logged}
+
+
 def export_student(training_checkpoint: Path, out: Path, note: str = "") -> Path:
     """A student-only checkpoint (weights + configuration + where it came from, no optimiser) from
     a training checkpoint: what ships in panohair/assets and what ``--checkpoint`` accepts."""
@@ -619,9 +630,7 @@ def export_student(training_checkpoint: Path, out: Path, note: str = "") -> Path
         raise InputError(f"{training_checkpoint} is not a panohair training checkpoint")
     student = {k: v for k, v in tensors.items() if k.startswith("student.")}
     history = meta.get("history", [])
-    info = {"kind": "panohair-student", "student": meta["student"], "step": meta["step"],
-            "teacher": meta.get("teacher"), "train": meta.get("train"), "note": note,
-            "last_logged": history[-1] if history else None}
+    info = student_checkpoint_info(meta, note, last_logged=history[-1] if history else None)
     return save_checkpoint(out, student, info)
 
 
