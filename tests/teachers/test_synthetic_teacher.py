@@ -111,6 +111,28 @@ def test_trigrid_layout_and_exact_channels(teacher):
     assert d.abs().min(-1).values.median() < 0.01
 
 
+def test_texel_line_march_is_the_trilinear_grid_lookup(teacher):
+    # The tri-grid's lines are marched by separable interpolation of the SDF grid; it must give
+    # the scattered trilinear lookup's values at the same points, on both sides of every plane.
+    z = latent_from_seed([4, 9])
+    grid = teacher.sdf_grid(z)
+    e = 24
+    centres = (torch.arange(e, dtype=torch.float32) + 0.5) / e - 0.5
+    vv, uu = torch.meshgrid(centres, centres, indexing="ij")
+    t = teacher._march_depths(0.0, 1.5, torch.device("cpu"))
+    for axes in ((0, 1, 2), (0, 2, 1), (1, 2, 0)):
+        au, av, aw = axes
+        lines = teacher._axis_line_samples(grid, axes, centres, 0.0, 1.5)
+        for side, sign in enumerate((1.0, -1.0)):
+            pts = torch.zeros(2, e * e, len(t), 3)
+            pts[..., au] = uu.reshape(-1, 1)
+            pts[..., av] = vv.reshape(-1, 1)
+            pts[..., aw] = -sign * 0.75 + t * sign
+            want = teacher._grid_lookup(grid, pts.reshape(2, -1, 3)).reshape(2, e * e, len(t))
+            torch.testing.assert_close(lines[side], want, atol=2e-6, rtol=0)
+            assert (want < 0).any() and (want > 0).any()  # the lines do cross the head
+
+
 def test_teacher_render_command_writes_images_and_watertight_truth(tmp_path):
     rc = main(["teacher", "render", "--seed", "1", "--views", "2", "--resolution", "64",
                "--truth-resolution", "64", "--out", str(tmp_path)])

@@ -86,6 +86,20 @@ that the plane average is the value: the two whose depth axes (z, x) the heads k
 for the same reason as POSITION_PLANES (on plane 1 the bottom of long hair read 2/3 of them)."""
 
 
+def _lerp_lattice(values: Tensor, dim: int, coords: Tensor, bound: float) -> Tensor:
+    """Linear interpolation of ``values`` along dimension ``dim`` (G lattice nodes spanning
+    [-bound, bound]) at world coordinates coords (K,), clamped to the end nodes: one axis of
+    ``grid_sample(align_corners=True, padding_mode="border")``. Returns values with that
+    dimension of size K."""
+    g = values.shape[dim]
+    f = ((coords / bound + 1) * 0.5 * (g - 1)).clamp(0, g - 1)
+    i0 = f.floor().long().clamp(max=g - 2)
+    shape = [1] * values.ndim
+    shape[dim] = -1
+    w = (f - i0).to(values.dtype).view(shape)
+    return torch.lerp(values.index_select(dim, i0), values.index_select(dim, i0 + 1), w)
+
+
 @dataclass(frozen=True)
 class SyntheticTeacherConfig:
     beta: float = 5e-4
@@ -183,21 +197,57 @@ class SyntheticTeacher:
         return 0.5 / (self.config.beta if beta is None else beta)
 
     # ------------------------------------------------------------------ surface finding
+    def _march_depths(self, near: float, far: float, device: torch.device) -> Tensor:
+        """(S,) depths of the grid march along every ray, S = config.coarse_samples."""
+        return torch.linspace(near, far, self.config.coarse_samples, device=device)
+
+    def _axis_line_samples(self, grid: Tensor, axes: tuple[int, int, int], centres: Tensor,
+                           near: float, far: float) -> tuple[Tensor, Tensor]:
+        """The grid march of the tri-grid's texel lines, for both sides of one plane at once.
+
+        grid: (N, 1, G, G, G) over world (z, y, x); axes: the plane's (u, v, w) world axes;
+        centres: (e,) in-plane texel centres. The lines start at w = ∓0.75 and run along ±w, line
+        index v·e + u as in :meth:`trigrid`. Returns the trilinear grid SDF (N, e², S) at their
+        march depths for the +w lines and for the −w lines: the same values as
+        :meth:`_grid_lookup` (trilinear interpolation is separable and these lines are
+        axis-aligned on a lattice, so it is three 1-D interpolations over a few planes of the
+        grid instead of 2·e²·S scattered trilinear lookups: for the 128² lines of the default
+        config, 0.20 s for all three planes against 0.71 s on 2 cores).
+        """
+        au, av, aw = axes
+        b = self.config.grid_bound
+        dim = {a: 3 - a for a in range(3)}  # world axis → dimension of grid[:, 0]
+        inplane = _lerp_lattice(_lerp_lattice(grid[:, 0], dim[au], centres, b), dim[av], centres, b)
+        inplane = inplane.permute(0, dim[av], dim[au], dim[aw])  # (N, e_v, e_u, G_w)
+        t = self._march_depths(near, far, grid.device)
+        n, e = grid.shape[0], centres.shape[0]
+        out = []
+        for sign in (1.0, -1.0):
+            w = torch.tensor(-sign * 0.75, device=grid.device) + t * sign  # origin + t · direction
+            out.append(_lerp_lattice(inplane, 3, w, b).reshape(n, e * e, -1))
+        return out[0], out[1]
+
     def _trace(self, heads: SyntheticHeads, grid: Tensor, origins: Tensor, dirs: Tensor,
-               near: float, far: float) -> tuple[Tensor, Tensor]:
-        """First crossing depth t (N, R) and hit mask (N, R) of unit rays, exact to ~1e-5."""
+               near: float, far: float, samples: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """First crossing depth t (N, R) and hit mask (N, R) of unit rays, exact to ~1e-5.
+
+        samples: the grid SDF (N, R, S) at the march depths, when the caller has it
+        (:meth:`_axis_line_samples`); else it is looked up here."""
         cfg = self.config
-        s_count = cfg.coarse_samples
-        t = torch.linspace(near, far, s_count, device=origins.device, dtype=origins.dtype)
+        t = self._march_depths(near, far, origins.device).to(origins.dtype)
+        s_count = t.shape[0]
         t_hit, hit = [], []
         with torch.no_grad():
-            for o, d in zip(origins.split(cfg.chunk // 4, 1), dirs.split(cfg.chunk // 4, 1)):
-                pts = o[:, :, None] + t[None, None, :, None] * d[:, :, None]
-                sdf = self._grid_lookup(grid, pts.reshape(o.shape[0], -1, 3)).reshape(*o.shape[:2], s_count)
-                th, h = first_sign_change(sdf, t.expand_as(sdf))
-                t_hit.append(th)
-                hit.append(h)
-        t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
+            if samples is not None:
+                t_hit, hit = first_sign_change(samples, t.expand_as(samples))
+            else:
+                for o, d in zip(origins.split(cfg.chunk // 4, 1), dirs.split(cfg.chunk // 4, 1)):
+                    pts = o[:, :, None] + t[None, None, :, None] * d[:, :, None]
+                    sdf = self._grid_lookup(grid, pts.reshape(o.shape[0], -1, 3)).reshape(*o.shape[:2], s_count)
+                    th, h = first_sign_change(sdf, t.expand_as(sdf))
+                    t_hit.append(th)
+                    hit.append(h)
+                t_hit, hit = torch.cat(t_hit, 1), torch.cat(hit, 1)
         # The exact refinement runs on bracketed rays only (per head: counts differ).
         t_out = torch.full_like(t_hit, far)
         ok_out = torch.zeros_like(hit)
@@ -250,9 +300,16 @@ class SyntheticTeacher:
                     return heads.sdf(o_s + tt[..., None] * d_s)
 
                 tt = t1[idx][None]
+                # A ray stops when it converges or passes far + 4 voxels: either way every later
+                # step changes nothing it returns (the secant steps below move it by at most
+                # 3 voxels, so one past that bound still ends beyond far, a miss), and the
+                # loop ends when no ray moves.
                 for _ in range(48):
                     ss = sdf_stuck(tt)
-                    tt = tt + torch.where(ss > 1e-5, ss.clamp_min(2e-5), torch.zeros_like(ss))
+                    moving = (ss > 1e-5) & (tt <= far + 4 * voxel)
+                    if not moving.any():
+                        break
+                    tt = tt + torch.where(moving, ss.clamp_min(2e-5), torch.zeros_like(ss))
                 tt, ss, sl = secant(tt, sdf_stuck(tt), torch.full_like(tt, -1.0), sdf_stuck, 3)
                 t1, s1, slope = t1.index_put(idx, tt[0]), s1.index_put(idx, ss[0]), slope.index_put(idx, sl[0])
                 hit = hit & ~(stuck & (t1 > far))
@@ -390,6 +447,7 @@ class SyntheticTeacher:
         feats = torch.zeros(n, 3, 32, 3, e, e, device=self.device)
         vv, uu = torch.meshgrid(centres, centres, indexing="ij")  # row = v (H), column = u (W)
         for p, (au, av, aw) in enumerate(PLANE_AXES):
+            line_samples = self._axis_line_samples(grid, (au, av, aw), centres, 0.0, 1.5)
             for side, sign in enumerate((1.0, -1.0)):
                 origins = torch.zeros(n, e * e, 3, device=self.device)
                 origins[..., au] = uu.reshape(-1)
@@ -397,7 +455,7 @@ class SyntheticTeacher:
                 origins[..., aw] = -sign * 0.75
                 dirs = torch.zeros_like(origins)
                 dirs[..., aw] = sign
-                t, hit = self._trace(heads, grid, origins, dirs, 0.0, 1.5)
+                t, hit = self._trace(heads, grid, origins, dirs, 0.0, 1.5, line_samples[side])
                 pts = origins + t[..., None] * dirs
                 flow = heads.flow(pts)
                 _, g = heads.sdf_grad(pts)
