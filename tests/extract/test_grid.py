@@ -270,6 +270,17 @@ def test_margin_zero_fill_still_stays_a_voxel_from_zero(dense_grids):
     np.testing.assert_array_equal(lost[small], dense[small])
 
 
+@pytest.mark.parametrize("margin", [1.0, 0.3])
+def test_fills_stay_a_voxel_from_zero_with_or_without_the_clamp(dense_grids, margin):
+    """At these margins the fills skip the clamp (_fill_needs_clamp: their corners are far enough
+    from zero); every value within a voxel of zero is still an exact evaluation."""
+    dense = dense_grids["sphere_with_brim"]
+    grid, _ = sparse_sdf_grid(sphere_with_brim, GridSpec(R, BOUND), margin=margin, repair=False)
+    small = np.abs(grid) < H
+    assert small.any()
+    np.testing.assert_array_equal(grid[small], dense[small])
+
+
 def _blob(lipschitz):
     """A Lipschitz-L blob (radius 0.6 voxel) on the fine node at the centre of a coarse
     (stride-4) cell: the worst case of the nearest-corner bound, corners at L·(2√3 − 0.6)·h."""

@@ -281,10 +281,20 @@ def _choose_stride(resolution: int, coarse: int) -> int:
     return 1 if cells <= 1 else 2 ** math.ceil(math.log2(cells) - 1e-9)
 
 
-def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float) -> None:
+def _fill_needs_clamp(margin: float, stride: int) -> bool:
+    """Whether the fill of unflagged cells of ``stride`` needs :func:`_clamp_away`. Their corners
+    share one strict sign with |s| ≥ margin · stride · h · √3 (the flag rule), and a trilinear fill
+    is a convex combination of them, so the clamp changes none of their voxels once that bound is
+    clear of h (1.5 h: float rounding stays far from it). The fills of flagged cells can come
+    closer to zero, but finer levels overwrite every voxel of a flagged cell. So at the default
+    margin no fill needs it, and skipping it leaves the grid bit-for-bit the same."""
+    return margin * stride * math.sqrt(3.0) < 1.5
+
+
+def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float, clamp: bool = True) -> None:
     """Write into out (R, R, R) the trilinear upsampling of the coarse lattice (n, n, n), node
-    a·stride ↦ fine index, clamped to |v| ≥ h. Separable (z, then y, then one x row at a time),
-    so temporaries stay at (n, R, R)."""
+    a·stride ↦ fine index, clamped to |v| ≥ h when ``clamp`` (see :func:`_fill_needs_clamp`).
+    Separable (z, then y, then one x row at a time), so temporaries stay at (n, R, R)."""
     r, n = out.shape[0], coarse.shape[0]
     i = np.arange(r)
     k = np.minimum(i // stride, n - 2)
@@ -296,7 +306,8 @@ def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float) -> 
     for x in range(r):
         row = o[x]
         torch.lerp(cyt[k[x]], cyt[k[x] + 1], float(t[x]), out=row)
-        torch.copysign(row.abs().clamp_min_(h), row, out=row)
+        if clamp:
+            torch.copysign(row.abs().clamp_min_(h), row, out=row)
 
 
 def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
@@ -308,9 +319,11 @@ def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
 
 
 def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: int, h: float,
-                nodes_per_block: int = 2**18) -> None:
+                nodes_per_block: int = 2**18, clamp: bool = True) -> None:
     """Trilinear fill of unrefined cells: mins (K, 3) fine index of each cell's min corner,
-    corners (K, 8) their corner values (C order), stride the cell size in voxels."""
+    corners (K, 8) their corner values (C order), stride the cell size in voxels; clamped to
+    |v| ≥ h when ``clamp``."""
+    fix = (lambda v: _clamp_away(v, h)) if clamp else (lambda v: v)
     w1 = np.arange(stride + 1, dtype=np.float32) / stride
     w = np.stack([1 - w1, w1], -1)  # (stride+1, 2)
     m = stride + 1
@@ -319,7 +332,7 @@ def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: 
     r = out.shape[0]
     if stride >= 4:  # big cells: one slice assignment per cell beats scattered writes
         for a in range(0, len(mins), block):
-            vals = _clamp_away(corners[a:a + block] @ weights.T, h).reshape(-1, m, m, m)
+            vals = fix(corners[a:a + block] @ weights.T).reshape(-1, m, m, m)
             for (x, y, z), v in zip(mins[a:a + block].tolist(), vals):
                 out[x:x + m, y:y + m, z:z + m] = v[:r - x, :r - y, :r - z]
         return
@@ -327,7 +340,7 @@ def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: 
     for a in range(0, len(mins), block):
         vals = corners[a:a + block] @ weights.T  # (k, m³)
         ijk = mins[a:a + block, None, :] + local[None]
-        _write(out, ijk.reshape(-1, 3), _clamp_away(vals.reshape(-1), h))
+        _write(out, ijk.reshape(-1, 3), fix(vals.reshape(-1)))
 
 
 def sparse_sdf_grid(
@@ -390,7 +403,7 @@ def sparse_sdf_grid(
             corners = np.stack([cvals[a:n - 1 + a, b:n - 1 + b, c:n - 1 + c] for a, b, c in _OFF8], -1)
             flagged = _flag(corners, margin * stride * h * math.sqrt(3.0))
             cells = np.argwhere(flagged).astype(np.int64) * stride  # (K, 3) fine min corners
-            _fill_coarse(out, cvals, stride, h)
+            _fill_coarse(out, cvals, stride, h, _fill_needs_clamp(margin, stride))
             # An unflagged coarse cell keeps its corners' one sign, so inside voxels lie in flagged
             # cells or in cells with a negative corner; the repair's box is theirs, widened by a
             # coarse cell so that the outer ends of edges leaving it, and the surface the repair
@@ -452,7 +465,7 @@ def sparse_sdf_grid(
                     ccorners = v27[:, _CHILD]  # (K, 8 children, 8 corners)
                     cmins = cells[:, None, :] + c * _OFF8[None]  # (K, 8, 3)
                     cflag = _flag(ccorners, margin * c * h * math.sqrt(3.0))
-                    _fill_cells(out, cmins[~cflag], ccorners[~cflag], c, h)
+                    _fill_cells(out, cmins[~cflag], ccorners[~cflag], c, h, clamp=_fill_needs_clamp(margin, c))
                     cells = cmins[cflag]
                     prev_keys, prev_vals = ukeys, uvals
             levels.append({"stride": c, "lattice": (n - 1) * (stride // c) + 1, "evaluations": new,
