@@ -28,6 +28,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
+import torch.nn.functional as F
 from scipy import ndimage
 
 from panohair.errors import InputError
@@ -92,6 +94,20 @@ def _distance_to_marks(shape: tuple[int, int, int], ijk: np.ndarray, spacing: fl
     return (ndimage.distance_transform_edt(free) * spacing).astype(np.float32)
 
 
+def _upsample(coarse: np.ndarray, stride: int, shape: tuple[int, int, int]) -> np.ndarray:
+    """The coarse lattice's field (x, y, z), node a at voxel stride·a, trilinearly interpolated
+    on every voxel of ``shape`` (voxels past the last node take its value). float32 (X, Y, Z)."""
+    t = torch.from_numpy(np.ascontiguousarray(coarse, np.float32))[None, None]
+    full = tuple(stride * (c - 1) + 1 for c in coarse.shape)
+    if full != coarse.shape:
+        # align_corners: voxel i reads coarse position i·(c − 1)/(full − 1) = i / stride exactly.
+        t = F.interpolate(t, size=full, mode="trilinear", align_corners=True)
+    pad = [n - f for n, f in zip(shape, full)]  # 0 … stride − 1: the crop can end between nodes
+    if any(pad):
+        t = F.pad(t, (0, pad[2], 0, pad[1], 0, pad[0]), mode="replicate")
+    return t[0, 0].numpy()
+
+
 def hair_volume_field(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08,
                       threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray, dict]:
     """G_h on the crop of ``head.spec`` around the hair: (field (X, Y, Z) float32, origin (3,), stats).
@@ -130,15 +146,18 @@ def hair_volume_field(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08,
     d_hair = _distance_to_marks(coarse_shape, ijk[inside & is_hair], hc)
     d_skin = _distance_to_marks(coarse_shape, ijk[inside & ~is_hair], hc)
     big = np.float32(depth + 1.0)
-    walls = np.minimum(d_hair, big) - np.minimum(d_skin, big)
-    bottom = np.minimum(d_hair, big) - depth
+    # Trilinear on the crop's voxels: walls and bottom are linear in the two clipped distances,
+    # so interpolating those two is interpolating them.
+    near_hair = _upsample(np.minimum(d_hair, big), stride, sdf.shape)
+    near_skin = _upsample(np.minimum(d_skin, big), stride, sdf.shape)
 
     # Outside the head-and-hair surface G_h ≥ s > 0 already; only voxels inside or within two
     # voxels of the surface need the other solids (elsewhere s keeps the sign marching cubes needs).
     idx = np.nonzero(sdf < 2 * h)
-    coords = np.stack(idx).astype(np.float32) / stride
-    walls_f = ndimage.map_coordinates(walls, coords, order=1, mode="nearest")
-    bottom_f = ndimage.map_coordinates(bottom, coords, order=1, mode="nearest")
+    hair_f = near_hair[idx]
+    walls_f = hair_f - near_skin[idx]
+    bottom_f = hair_f - np.float32(depth)
+    del near_hair, near_skin
     pts = origin + h * np.stack(idx, 1).astype(np.float32)
     t2 = time.perf_counter()
     head_inside = -scalp.head_sdf(pts)
