@@ -236,11 +236,11 @@ class SyntheticTeacher:
         cfg = self.config
         t = self._march_depths(near, far, origins.device).to(origins.dtype)
         s_count = t.shape[0]
-        t_hit, hit = [], []
         with torch.no_grad():
             if samples is not None:
                 t_hit, hit = first_sign_change(samples, t.expand_as(samples))
             else:
+                t_hit, hit = [], []
                 for o, d in zip(origins.split(cfg.chunk // 4, 1), dirs.split(cfg.chunk // 4, 1)):
                     pts = o[:, :, None] + t[None, None, :, None] * d[:, :, None]
                     sdf = self._grid_lookup(grid, pts.reshape(o.shape[0], -1, 3)).reshape(*o.shape[:2], s_count)
@@ -464,7 +464,7 @@ class SyntheticTeacher:
                 d = nrm[..., aw, None] * (depth - w_hit[..., None])  # (N, e², 3) over depth texels
                 # A line that misses is outside everywhere; one that starts inside (the neck
                 # leaving the box) is inside until its first crossing.
-                starts_inside = self._grid_lookup(grid, origins)[..., None] < 0
+                starts_inside = line_samples[side][..., :1] < 0  # the march's first sample is at the origin
                 miss = torch.where(starts_inside, -MISS_DISTANCE, MISS_DISTANCE).expand_as(d)
                 d = torch.where(hit[..., None], d, miss)
                 lab = heads.hair_label(pts) * hit
