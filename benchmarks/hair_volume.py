@@ -108,7 +108,7 @@ def main() -> None:
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
-    from panohair.extract.grid import GridSpec, sparse_sdf_grid
+    from panohair.extract.grid import GridSpec, sparse_sdf_box
     from panohair.extract.head import HeadMesh, extract_head, vertex_attributes
     from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
     from panohair.extract.pipeline import extract_seed, setup_extraction
@@ -135,8 +135,8 @@ def main() -> None:
                 with torch.no_grad():
                     trigrid = setup.teacher.trigrid(seed_latent(setup.teacher, seed).to(setup.device))
             if args.surface == "truth":
-                grid, gstats = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
-                v, f = marching_cubes(grid, spec.bound)
+                grid, gstats = sparse_sdf_box(lambda p: heads.sdf(p), spec)
+                v, f = marching_cubes(grid.full(), spec.bound)
                 # the keys extract_head's stats use, so that every branch is read alike below
                 grid_stats = {"grid_evaluations": gstats["evaluations"],
                               "grid_repair_evaluations": gstats["repair"]["evaluations"],
@@ -150,7 +150,7 @@ def main() -> None:
                     lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
-            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, spec, grid_stats)
+            head = HeadMesh(v, f, lab, np.zeros_like(v), grid, grid_stats)
             scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args)
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}

@@ -95,7 +95,7 @@ def main() -> None:
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
-    from panohair.extract.grid import GridSpec, sparse_sdf_grid
+    from panohair.extract.grid import GridSpec, sparse_sdf_box
     from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
@@ -118,12 +118,12 @@ def main() -> None:
     for seed in parse_seeds(args.seeds):
         heads = SyntheticHeads.from_seed(seed)
         if args.truth_fields:
-            grid, _ = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
-            v, f = marching_cubes(grid, spec.bound)
+            grid, _ = sparse_sdf_box(lambda p: heads.sdf(p), spec)
+            v, f = marching_cubes(grid.full(), spec.bound)
             with torch.no_grad():
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
-            head = HeadMesh(v, f, lab, ori, grid, spec)
+            head = HeadMesh(v, f, lab, ori, grid)
             scalp = place_head_model(procedural_scalp(), head, args.head_fit)
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:

@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from panohair.extract.grid import GridSpec, dense_sdf_grid
+from panohair.extract.grid import BoxGrid, GridSpec, dense_sdf_grid
 from panohair.extract.head import HeadMesh
 from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.volume.scalp import ScalpModel
@@ -25,7 +25,7 @@ def analytic_head(resolution: int = 128, labels=None) -> HeadMesh:
     grid = dense_sdf_grid(head_sdf, spec)
     v, f = marching_cubes(grid, spec.bound)
     hair = (cap_sdf(torch.from_numpy(v)) < 0.5 * spec.spacing).float().numpy() if labels is None else labels(v)
-    return HeadMesh(v, f, hair, np.zeros_like(v), grid, spec)
+    return HeadMesh(v, f, hair, np.zeros_like(v), BoxGrid.whole(grid, spec))
 
 
 def sphere_scalp(radius: float = R) -> ScalpModel:

@@ -18,10 +18,12 @@ from scipy.spatial import cKDTree
 
 from panohair.errors import InputError
 from panohair.extract.grid import (
+    BoxGrid,
     CountingSDF,
     GridSpec,
     dense_sdf_grid,
     mesh_topology,
+    sparse_sdf_box,
     sparse_sdf_grid,
     surface_agreement,
 )
@@ -460,6 +462,71 @@ def test_progress_is_called_per_level():
     calls = []
     sparse_sdf_grid(sphere, GridSpec(64), coarse=16, progress=lambda d, t: calls.append((d, t)))
     assert calls == [(1, 3), (2, 3), (3, 3)]
+
+
+# ------------------------------------------------------------------------------------------------
+# BoxGrid: the sparse grid kept on its box
+# ------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", ["sphere", "two_spheres", "sphere_with_brim"])
+def test_box_holds_every_inside_voxel_and_its_crops_are_the_full_grids(name, dense_grids):
+    spec = GridSpec(R, BOUND)
+    box, stats = sparse_sdf_box(SHAPES[name][0], spec)
+    full = box.full()
+    assert box.values.shape == tuple(stats["box"]) and box.values.size < R**3
+    start, stop = np.asarray(box.start), box.stop
+    inside = np.argwhere(full < 0)
+    assert len(inside) and (inside >= start).all() and (inside < stop).all()
+    # The whole grid, as the sparse path writes it, and its surface is the dense grid's.
+    np.testing.assert_array_equal(full, sparse_sdf_grid(SHAPES[name][0], spec)[0])
+    np.testing.assert_array_equal(np.sign(full), np.sign(dense_grids[name]))
+    rng = np.random.default_rng(0)
+    crops = [(start + 2, stop - 3), (start - 5, start + 7), ((0, 0, 0), (9, 11, 13)), ((0, 0, 0), (R, R, R))]
+    crops += [tuple(np.sort(rng.integers(0, R + 1, (2, 3)), 0)) for _ in range(20)]
+    for lo, hi in crops:
+        lo, hi = np.clip(lo, 0, R), np.clip(hi, 0, R)
+        if (hi <= lo).any():
+            continue
+        got = box.crop(lo, hi)
+        np.testing.assert_array_equal(got, full[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]])
+    assert np.shares_memory(box.crop(start + 1, stop - 1), box.values)
+    from scipy import ndimage
+
+    idx = np.concatenate([rng.uniform(-2, R + 1, (500, 3)), rng.uniform(start, stop - 1, (500, 3))])
+    expect = ndimage.map_coordinates(full, idx.T, order=1, mode="nearest")
+    np.testing.assert_allclose(box.sample(idx), expect, rtol=0, atol=1e-6)
+    for point in (start + 1.5, start + np.array([0.25, 3.5, 7.75]), np.array([0.5, 1.25, 2.0])):
+        np.testing.assert_allclose(box.sample(point[None]), [expect_at(full, point)], rtol=0, atol=1e-6)
+
+
+def expect_at(grid, point):
+    """Trilinear value of ``grid`` at one fractional index, from its 8 neighbours."""
+    i = np.floor(point).astype(int)
+    t = point - i
+    value = 0.0
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                w = (t[0] if a else 1 - t[0]) * (t[1] if b else 1 - t[1]) * (t[2] if c else 1 - t[2])
+                value += w * grid[i[0] + a, i[1] + b, i[2] + c]
+    return value
+
+
+def test_box_grid_rejects_what_is_not_a_box_of_its_grid():
+    spec = GridSpec(32, BOUND)
+    whole = BoxGrid.whole(np.zeros((32, 32, 32), np.float32), spec)
+    np.testing.assert_array_equal(whole.full(), 0)
+    with pytest.raises(ValueError, match="32³"):
+        BoxGrid.whole(np.zeros((32, 32, 31), np.float32), spec)
+    with pytest.raises(ValueError, match="must lie in"):
+        BoxGrid(np.zeros((4, 4, 4), np.float32), spec, (30, 0, 0), np.zeros((9, 9, 9), np.float32), 4)
+    with pytest.raises(ValueError, match="coarse lattice"):
+        BoxGrid(np.zeros((4, 4, 4), np.float32), spec, (0, 0, 0))
+    with pytest.raises(ValueError, match="not a box"):
+        whole.crop((0, 0, 0), (33, 4, 4))
+    with pytest.raises(ValueError, match="not a box"):
+        whole.crop((3, 0, 0), (3, 4, 4))
 
 
 def test_mesh_topology_and_surface_agreement(dense_grids):

@@ -37,7 +37,7 @@ def scene():
     orient = orientation_field(surf.vertices, surf.orientation, field)
     scalp = sphere_scalp_mesh()
     roots = sample_roots(scalp, field, 1500, seed=0)
-    surface = GridField.from_numpy(np.abs(head.sdf), -np.full(3, head.spec.bound), head.spec.spacing)
+    surface = GridField.from_numpy(np.abs(head.sdf.full()), -np.full(3, head.spec.bound), head.spec.spacing)
     strands, lengths, rise = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals),
                                           field, orient, surface)
     return {"field": field, "orient": orient, "roots": roots, "strands": strands, "lengths": lengths,

@@ -69,18 +69,18 @@ def exact_head():
     skull is longer front to back than the template's: the universal fit's scalp lies inside it)."""
     import torch
 
-    from panohair.extract.grid import GridSpec, sparse_sdf_grid
+    from panohair.extract.grid import GridSpec, sparse_sdf_box
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.teachers.synthetic.fields import SyntheticHeads
 
     heads = SyntheticHeads.from_seed(1003)
     spec = GridSpec(128, 0.75)
-    grid, _ = sparse_sdf_grid(lambda p: heads.sdf(p), spec)
-    v, f = marching_cubes(grid, spec.bound)
+    grid, _ = sparse_sdf_box(lambda p: heads.sdf(p), spec)
+    v, f = marching_cubes(grid.full(), spec.bound)
     with torch.no_grad():
         lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
-    return heads, HeadMesh(v, f, lab, np.zeros_like(v), grid, spec)
+    return heads, HeadMesh(v, f, lab, np.zeros_like(v), grid)
 
 
 def _scalp_error(heads, model) -> float:

@@ -1,13 +1,17 @@
 """SDF grids for marching cubes: a dense reference path and a sparse coarse-to-fine path.
 
-Both return an (R, R, R) float32 array indexed [x, y, z] with ``grid[i, j, k]`` the SDF at
+Both give an (R, R, R) float32 array indexed [x, y, z] with ``grid[i, j, k]`` the SDF at
 ``(x_i, y_j, z_k)``, ``x_i = grid_axis(R, bound)[i]`` (the layout
-:func:`panohair.extract.mesh.marching_cubes` expects). ``sdf_fn`` maps points (1, M, 3) float32
-(world coordinates, on ``device``) to SDF values (1, M), negative inside; it is called under
+:func:`panohair.extract.mesh.marching_cubes` expects). The sparse path also comes as a
+:class:`BoxGrid` (:func:`sparse_sdf_box`): only the box of the lattice that can hold the surface
+is stored, the rest being the coarse lattice's fill, recomputed on demand (at 512³ on the shipped
+student the box of seed 1000 is 225 × 401 × 225 voxels, 15 % of the cube's 512 MiB); the pipeline
+keeps that form and never holds the whole cube. ``sdf_fn`` maps points (1, M, 3) float32 (world
+coordinates, on ``device``) to SDF values (1, M), negative inside; it is called under
 ``torch.no_grad()`` on chunks of at most ``chunk`` points, so memory stays bounded whatever R.
 
-Sparse path (:func:`sparse_sdf_grid`)
-------------------------------------
+Sparse path (:func:`sparse_sdf_box`, :func:`sparse_sdf_grid`)
+------------------------------------------------------------
 A hierarchy of lattices with strides S, S/2, …, 1 fine voxels (S a power of two chosen from
 ``coarse``; at R = 512 the default gives 33³ → 65³ → 129³ → 257³ → 513³ lattices). The coarse
 lattice is evaluated everywhere. At each level a cell of stride s is *flagged* when
@@ -67,10 +71,12 @@ from panohair.errors import InputError
 from panohair.extract.mesh import grid_axis, marching_cubes, unique_integers
 
 __all__ = [
+    "BoxGrid",
     "CountingSDF",
     "GridSpec",
     "dense_sdf_grid",
     "mesh_topology",
+    "sparse_sdf_box",
     "sparse_sdf_grid",
     "surface_agreement",
 ]
@@ -115,6 +121,83 @@ class GridSpec:
     def axis(self) -> np.ndarray:
         """(R,) float64 sample coordinates of one axis (:func:`grid_axis`)."""
         return grid_axis(self.resolution, self.bound)
+
+
+@dataclass
+class BoxGrid:
+    """An SDF grid over ``spec`` held on a box of its lattice, the rest known from a coarse lattice.
+
+    values (X, Y, Z) float32: the grid at fine indices start + (i, j, k). Off the box the grid is
+    the trilinear fill of ``coarse`` (n, n, n), node a ↦ fine index a·stride, clamped to |v| ≥ h
+    when ``clamp`` (what the sparse path leaves there); coarse None: the box is the whole grid.
+    Consumers read crops (:meth:`crop`, :meth:`sample`), which are the whole grid's to the bit.
+    """
+
+    values: np.ndarray
+    spec: GridSpec
+    start: tuple[int, int, int] = (0, 0, 0)
+    coarse: np.ndarray | None = None
+    stride: int = 1
+    clamp: bool = False
+
+    def __post_init__(self) -> None:
+        r = self.spec.resolution
+        lo, hi = np.asarray(self.start), np.asarray(self.start) + np.asarray(self.values.shape)
+        if self.values.ndim != 3 or (lo < 0).any() or (hi > r).any():
+            raise ValueError(f"a box grid's values {self.values.shape} at {tuple(self.start)} must lie in the {r}³ grid")
+        if self.coarse is None and ((lo != 0).any() or (hi != r).any()):
+            raise ValueError("a box grid smaller than the whole grid needs its coarse lattice")
+
+    @classmethod
+    def whole(cls, grid: np.ndarray, spec: GridSpec) -> BoxGrid:
+        """A full (R, R, R) grid as a box grid (the box is everything)."""
+        r = spec.resolution
+        if grid.shape != (r, r, r):
+            raise ValueError(f"a whole grid over a {r}³ spec is ({r}, {r}, {r}), got {grid.shape}")
+        return cls(grid, spec)
+
+    @property
+    def stop(self) -> np.ndarray:
+        """(3,) int64 the fine index one past the box's last voxel."""
+        return np.asarray(self.start, np.int64) + np.asarray(self.values.shape)
+
+    def crop(self, lo, hi) -> np.ndarray:
+        """The grid on fine indices [lo, hi) (each (3,), 0 ≤ lo < hi ≤ R): a view of the values
+        when the crop lies in the box, else a new array with the coarse fill off the box."""
+        lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+        start, stop = np.asarray(self.start, np.int64), self.stop
+        if (lo < 0).any() or (hi > self.spec.resolution).any() or (hi <= lo).any():
+            raise ValueError(f"crop [{lo.tolist()}, {hi.tolist()}) is not a box in the {self.spec.resolution}³ grid")
+        if (lo >= start).all() and (hi <= stop).all():
+            a, b = lo - start, hi - start
+            return self.values[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
+        out = np.empty(tuple(hi - lo), np.float32)
+        _fill_coarse(out, self.coarse, self.stride, self.spec.spacing, self.clamp, start=lo)
+        a, b = np.maximum(lo, start), np.minimum(hi, stop)
+        if (b > a).all():
+            out[tuple(slice(i, j) for i, j in zip(a - lo, b - lo))] = \
+                self.values[tuple(slice(i, j) for i, j in zip(a - start, b - start))]
+        return out
+
+    def full(self) -> np.ndarray:
+        """The whole (R, R, R) grid (the values themselves when the box is the whole grid)."""
+        r = self.spec.resolution
+        return self.crop((0, 0, 0), (r, r, r))
+
+    def sample(self, idx: np.ndarray) -> np.ndarray:
+        """Trilinear values (M,) float32 at fractional fine indices idx (M, 3), clamped to the
+        grid's faces (``map_coordinates(order=1, mode="nearest")`` on the whole grid)."""
+        from scipy import ndimage
+
+        idx = np.asarray(idx, np.float64)
+        if len(idx) == 0:
+            return np.zeros(0, np.float32)
+        r = self.spec.resolution
+        lo = np.clip(np.floor(idx.min(0)).astype(np.int64), 0, r - 1)
+        hi = np.clip(np.floor(idx.max(0)).astype(np.int64) + 2, 1, r)
+        lo = np.minimum(lo, hi - 1)
+        sub = self.crop(lo, hi)
+        return ndimage.map_coordinates(sub, (idx - lo).T, order=1, mode="nearest").astype(np.float32)
 
 
 class CountingSDF:
@@ -291,50 +374,59 @@ def _fill_needs_clamp(margin: float, stride: int) -> bool:
     return margin * stride * math.sqrt(3.0) < 1.5
 
 
-def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float, clamp: bool = True) -> None:
-    """Write into out (R, R, R) the trilinear upsampling of the coarse lattice (n, n, n), node
-    a·stride ↦ fine index, clamped to |v| ≥ h when ``clamp`` (see :func:`_fill_needs_clamp`).
-    Separable (z, then y, then one x row at a time), so temporaries stay at (n, R, R)."""
-    r, n = out.shape[0], coarse.shape[0]
-    i = np.arange(r)
-    k = np.minimum(i // stride, n - 2)
-    t = ((i - k * stride) / stride).astype(np.float32)
-    cz = coarse[:, :, k] * (1 - t) + coarse[:, :, k + 1] * t  # (n, n, R)
-    cy = cz[:, k, :] * (1 - t)[None, :, None] + cz[:, k + 1, :] * t[None, :, None]  # (n, R, R)
+def _fill_coarse(out: np.ndarray, coarse: np.ndarray, stride: int, h: float, clamp: bool = True,
+                 start=(0, 0, 0)) -> None:
+    """Write into out (X, Y, Z), the fine indices start + (i, j, k), the trilinear upsampling of
+    the coarse lattice (n, n, n), node a·stride ↦ fine index, clamped to |v| ≥ h when ``clamp``
+    (see :func:`_fill_needs_clamp`). Separable (z, then y, then one x row at a time) over the
+    coarse nodes the box reads, so temporaries stay at (nodes across x, Y, Z); every voxel gets
+    the value the fill of the whole grid gives it, to the bit."""
+    n = coarse.shape[0]
+    ks, ts = [], []
+    for a in range(3):
+        i = int(start[a]) + np.arange(out.shape[a])
+        k = np.minimum(i // stride, n - 2)
+        ks.append(k)
+        ts.append(((i - k * stride) / stride).astype(np.float32))
+    (kx, ky, kz), (tx, ty, tz) = ks, ts
+    x0, y0 = int(kx[0]), int(ky[0])
+    sub = coarse[x0:int(kx[-1]) + 2, y0:int(ky[-1]) + 2]
+    ky = ky - y0
+    cz = sub[:, :, kz] * (1 - tz) + sub[:, :, kz + 1] * tz  # (nx, ny, Z)
+    cy = cz[:, ky, :] * (1 - ty)[None, :, None] + cz[:, ky + 1, :] * ty[None, :, None]  # (nx, Y, Z)
     del cz
     cyt, o = torch.from_numpy(np.ascontiguousarray(cy, np.float32)), torch.from_numpy(out)
-    for x in range(r):
+    for x in range(out.shape[0]):
         row = o[x]
-        torch.lerp(cyt[k[x]], cyt[k[x] + 1], float(t[x]), out=row)
+        torch.lerp(cyt[kx[x] - x0], cyt[kx[x] - x0 + 1], float(tx[x]), out=row)
         if clamp:
             torch.copysign(row.abs().clamp_min_(h), row, out=row)
 
 
 def _write(out: np.ndarray, ijk: np.ndarray, values: np.ndarray) -> None:
-    """out[ijk] = values for fine indices ijk (M, 3) inside the grid (others dropped)."""
-    r = out.shape[0]
-    inside = (ijk < r).all(-1)
+    """out[ijk] = values for indices ijk (M, 3) into out (others dropped)."""
+    inside = ((ijk >= 0) & (ijk < np.array(out.shape))).all(-1)
     ijk, values = ijk[inside], values[inside]
     out[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = values
 
 
 def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: int, h: float,
                 nodes_per_block: int = 2**18, clamp: bool = True) -> None:
-    """Trilinear fill of unrefined cells: mins (K, 3) fine index of each cell's min corner,
-    corners (K, 8) their corner values (C order), stride the cell size in voxels; clamped to
-    |v| ≥ h when ``clamp``."""
+    """Trilinear fill of unrefined cells: mins (K, 3) the index into out of each cell's min corner
+    (≥ 0), corners (K, 8) their corner values (C order), stride the cell size in voxels; clamped
+    to |v| ≥ h when ``clamp``. Voxels past out's far faces are dropped."""
     fix = (lambda v: _clamp_away(v, h)) if clamp else (lambda v: v)
     w1 = np.arange(stride + 1, dtype=np.float32) / stride
     w = np.stack([1 - w1, w1], -1)  # (stride+1, 2)
     m = stride + 1
     weights = np.einsum("ap,bq,cr->abcpqr", w, w, w).reshape(m**3, 8)
     block = max(1, nodes_per_block // m**3)
-    r = out.shape[0]
+    rx, ry, rz = out.shape
     if stride >= 4:  # big cells: one slice assignment per cell beats scattered writes
         for a in range(0, len(mins), block):
             vals = fix(corners[a:a + block] @ weights.T).reshape(-1, m, m, m)
             for (x, y, z), v in zip(mins[a:a + block].tolist(), vals):
-                out[x:x + m, y:y + m, z:z + m] = v[:r - x, :r - y, :r - z]
+                out[x:x + m, y:y + m, z:z + m] = v[:rx - x, :ry - y, :rz - z]
         return
     local = np.stack(np.meshgrid(*[np.arange(m)] * 3, indexing="ij"), -1).reshape(-1, 3)
     for a in range(0, len(mins), block):
@@ -353,7 +445,25 @@ def sparse_sdf_grid(
     progress: Progress | None = None,
     repair: bool = True,
 ) -> tuple[np.ndarray, dict]:
-    """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring).
+    """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring), as
+    one (R, R, R) array: :func:`sparse_sdf_box`'s grid written out in full (the same arguments
+    and stats)."""
+    grid, stats = sparse_sdf_box(sdf_fn, spec, coarse, margin, device, chunk, progress, repair)
+    return grid.full(), stats
+
+
+def sparse_sdf_box(
+    sdf_fn: SDFFn,
+    spec: GridSpec | None = None,
+    coarse: int = 32,
+    margin: float = 1.0,
+    device=None,
+    chunk: int = 2**20,
+    progress: Progress | None = None,
+    repair: bool = True,
+) -> tuple[BoxGrid, dict]:
+    """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring), kept
+    on the box that can hold the surface.
 
     sdf_fn, spec, device, chunk: as in :func:`dense_sdf_grid`. coarse: cells per axis of the
     coarsest lattice, at most (the stride is the smallest power of two S with (R − 1)/S ≤ coarse;
@@ -363,14 +473,16 @@ def sparse_sdf_grid(
     progress(levels done, levels in all) after each level. repair: run the crossing-edge repair
     (module docstring) after the last level.
 
-    Returns (grid, stats): grid (R, R, R) float32 indexed [x, y, z], exact on every fine cell
+    Returns (grid, stats). grid: a :class:`BoxGrid` whose box is the coarse cells that are
+    flagged or have an inside corner, widened by one coarse cell (every voxel a finer level or
+    the repair writes, every inside voxel and its neighbours; about a sixth of the cube for a
+    head); off it the grid is the coarse lattice's fill. Its values are exact on every fine cell
     the surface crosses, elsewhere sign-correct with |value| ≥ one voxel (under the refinement
     rule's assumption; with ``repair``, for any field, both ends of every grid edge across which
-    the returned grid changes sign are exact, within the repair's box); stats a dict with
-    evaluations (sdf_fn points, the repair's included), dense_equivalent (R³), ratio
-    (dense/evaluations), seconds (total), seconds_per_level (list), levels (per level: stride,
-    lattice, evaluations, cells_refined, seconds) and repair (rounds, evaluations, seconds;
-    zeros without it).
+    the grid changes sign are exact). stats: a dict with evaluations (sdf_fn points, the
+    repair's included), dense_equivalent (R³), ratio (dense/evaluations), seconds (total),
+    seconds_per_level (list), levels (per level: stride, lattice, evaluations, cells_refined,
+    seconds), repair (rounds, evaluations, seconds; zeros without it) and box (its shape).
     """
     spec = GridSpec() if spec is None else spec
     chunk = _check_chunk(chunk)
@@ -387,7 +499,6 @@ def sparse_sdf_grid(
     levels: list[dict] = []
     t_all = time.perf_counter()
 
-    out = np.empty((r, r, r), np.float32)
     with torch.no_grad():
         axis = _axis_table(spec, p, dev)
 
@@ -395,32 +506,39 @@ def sparse_sdf_grid(
         t0 = time.perf_counter()
         cvals = _eval_lattice(sdf_fn, axis[::stride].contiguous(), chunk)
         evaluations = n**3
-        crop = None  # fine index box [lo, hi) holding every voxel that can end up inside
+        exact = None  # which voxels of the box hold evaluated values (for the repair)
         if stride == 1:
-            out[...] = cvals[:r, :r, :r]
+            grid = BoxGrid.whole(np.ascontiguousarray(cvals[:r, :r, :r]), spec)
             cells = np.zeros((0, 3), np.int64)
         else:
             corners = np.stack([cvals[a:n - 1 + a, b:n - 1 + b, c:n - 1 + c] for a, b, c in _OFF8], -1)
             flagged = _flag(corners, margin * stride * h * math.sqrt(3.0))
             cells = np.argwhere(flagged).astype(np.int64) * stride  # (K, 3) fine min corners
-            _fill_coarse(out, cvals, stride, h, _fill_needs_clamp(margin, stride))
             # An unflagged coarse cell keeps its corners' one sign, so inside voxels lie in flagged
-            # cells or in cells with a negative corner; the repair's box is theirs, widened by a
-            # coarse cell so that the outer ends of edges leaving it, and the surface the repair
+            # cells or in cells with a negative corner; the box is theirs, widened by a coarse
+            # cell so that the outer ends of edges leaving it, and the surface the repair
             # uncovers there, are in it too.
             maybe = np.argwhere(flagged | (corners.min(-1) < 0))
+            lo, hi = np.zeros(3, np.int64), np.full(3, r, np.int64)
+            if len(maybe):
+                lo = np.maximum(maybe.min(0) - 1, 0) * stride  # on the coarse lattice
+                hi = np.minimum((maybe.max(0) + 2) * stride + 1, r)
+            clamp = _fill_needs_clamp(margin, stride)
+            values = np.empty(tuple(hi - lo), np.float32)
+            _fill_coarse(values, cvals, stride, h, clamp, start=lo)
+            grid = BoxGrid(values, spec, tuple(int(v) for v in lo), cvals, stride, clamp)
             if len(maybe) and repair:
-                crop = (np.maximum(maybe.min(0) - 1, 0) * stride, np.minimum((maybe.max(0) + 2) * stride + 1, r))
-                # Which voxels of the crop hold evaluated values: the coarse nodes now, each
-                # level's new nodes as they come (the repair evaluates only the others).
-                exact = np.zeros(tuple(crop[1] - crop[0]), bool)
-                exact[::stride, ::stride, ::stride] = True  # crop[0] is on the coarse lattice
+                # The coarse nodes now, each level's new nodes as they come (the repair
+                # evaluates only the others).
+                exact = np.zeros(values.shape, bool)
+                exact[::stride, ::stride, ::stride] = True
+        out, lo = grid.values, np.asarray(grid.start, np.int64)
         lattice = np.stack(np.meshgrid(*[np.arange(n, dtype=np.int64) * stride] * 3, indexing="ij"), -1)
         prev_keys = ((lattice[..., 0] * p + lattice[..., 1]) * p + lattice[..., 2]).reshape(-1)
         prev_vals = cvals.reshape(-1)
         del lattice
         levels.append({"stride": stride, "lattice": n, "evaluations": n**3, "cells_refined": len(cells),
-                           "seconds": time.perf_counter() - t0})
+                       "seconds": time.perf_counter() - t0})
         if progress is not None:
             progress(1, n_levels)
 
@@ -452,32 +570,32 @@ def sparse_sdf_grid(
                 new = int((~known).sum())
                 uvals[~known] = _eval_keys(sdf_fn, ukeys[~known], p, axis, chunk)
                 evaluations += new
-                if crop is not None:
-                    mark = ui[~known] - crop[0]
+                if exact is not None:
+                    mark = ui[~known] - lo
                     mark = mark[((mark >= 0) & (mark < exact.shape)).all(-1)]
                     exact[mark[:, 0], mark[:, 1], mark[:, 2]] = True
                 if c == 1:
                     # Last level: every node of every refined stride-2 cell is exact.
-                    _write(out, ui, uvals)
+                    _write(out, ui - lo, uvals)
                     cells = np.zeros((0, 3), np.int64)
                 else:
                     v27 = uvals[inv.reshape(k, 27)]
                     ccorners = v27[:, _CHILD]  # (K, 8 children, 8 corners)
                     cmins = cells[:, None, :] + c * _OFF8[None]  # (K, 8, 3)
                     cflag = _flag(ccorners, margin * c * h * math.sqrt(3.0))
-                    _fill_cells(out, cmins[~cflag], ccorners[~cflag], c, h, clamp=_fill_needs_clamp(margin, c))
+                    _fill_cells(out, cmins[~cflag] - lo, ccorners[~cflag], c, h, clamp=_fill_needs_clamp(margin, c))
                     cells = cmins[cflag]
                     prev_keys, prev_vals = ukeys, uvals
             levels.append({"stride": c, "lattice": (n - 1) * (stride // c) + 1, "evaluations": new,
-                               "cells_refined": len(cells), "seconds": time.perf_counter() - t0})
+                           "cells_refined": len(cells), "seconds": time.perf_counter() - t0})
             if progress is not None:
                 progress(len(levels), n_levels)
             s = c
 
         t0 = time.perf_counter()
         fixed = {"rounds": 0, "evaluations": 0}
-        if crop is not None:
-            fixed = _repair_crossings(out, crop[0], exact, p, sdf_fn, axis, chunk)
+        if exact is not None:
+            fixed = _repair_crossings(out, lo, exact, p, sdf_fn, axis, chunk)
             evaluations += fixed["evaluations"]
         fixed["seconds"] = time.perf_counter() - t0
 
@@ -490,8 +608,9 @@ def sparse_sdf_grid(
         "seconds_per_level": [lv["seconds"] for lv in levels],
         "levels": levels,
         "repair": fixed,
+        "box": list(out.shape),
     }
-    return out, stats
+    return grid, stats
 
 
 REPAIR_ROUNDS = 64
@@ -500,13 +619,13 @@ crossing edge, each later one those that a sign flipped in the round before expo
 part of a feature is recovered that way, a node's width per round)."""
 
 
-def _repair_crossings(out: np.ndarray, lo: np.ndarray, exact: np.ndarray, p: int, sdf_fn: SDFFn,
+def _repair_crossings(sub: np.ndarray, lo: np.ndarray, exact: np.ndarray, p: int, sdf_fn: SDFFn,
                       axis: Tensor, chunk: int) -> dict:
-    """Evaluate, in place, every filled end of a grid edge across which ``out`` changes sign.
+    """Evaluate, in place, every filled end of a grid edge across which ``sub`` changes sign.
 
-    lo (3,): the fine index of the crop's first voxel; exact (X, Y, Z) bool: the crop, a box of
-    voxels holding every inside voxel (so every crossing edge), True where the value was
-    evaluated (updated here).
+    sub (X, Y, Z): the grid on a box of voxels holding every inside voxel (so every crossing
+    edge); lo (3,): the fine index of its first voxel; exact (X, Y, Z) bool: True where the value
+    was evaluated (updated here).
     Marching cubes places a vertex on each crossing edge by its two end values, so once both are
     exact the vertex is the dense grid's. A filled end arises where the field is steeper than the
     refinement rule assumes: a cell left unsplit next to the surface holds the trilinear fill
@@ -515,8 +634,6 @@ def _repair_crossings(out: np.ndarray, lo: np.ndarray, exact: np.ndarray, p: int
     are checked in the next round.
     Returns {"rounds", "evaluations"}.
     """
-    hi = lo + np.array(exact.shape)
-    sub = out[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]  # a view: writes land in out
     shape = np.array(sub.shape)
     neg = sub < 0
     ends = []

@@ -2,8 +2,9 @@
 
 The paper's inference path: sample the student's SDF on a 512³ grid over [-0.75, 0.75]³, run
 marching cubes, and evaluate the hair label and the 3D orientation at the mesh vertices. The grid
-comes from :func:`panohair.extract.grid.sparse_sdf_grid` (or the dense reference path), so only
-cells near the surface are evaluated.
+comes from :func:`panohair.extract.grid.sparse_sdf_box` (or the dense reference path), so only
+cells near the surface are evaluated, and is kept as a :class:`~panohair.extract.grid.BoxGrid`, so
+only the box that can hold the surface is stored.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from panohair.extract.grid import GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_grid
+from panohair.extract.grid import BoxGrid, GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_box
 from panohair.extract.mesh import marching_cubes, marching_cubes_box
 from panohair.student.model import Student
 
@@ -27,17 +28,22 @@ class HeadMesh:
     """The full head surface with per-vertex hair labels and orientations.
 
     vertices: (V, 3) float32 world; faces: (F, 3) int64 (closed, outward); hair: (V,) float32 hair
-    probability; orientation: (V, 3) float32 unit, sign-free; sdf: the (R, R, R) grid it came from,
-    indexed [x, y, z] over ``spec``; stats: evaluation counts and timings.
+    probability; orientation: (V, 3) float32 unit, sign-free; sdf: the SDF grid it came from
+    (indexed [x, y, z] over its ``spec``; kept on the box around the surface); stats: evaluation
+    counts and timings.
     """
 
     vertices: np.ndarray
     faces: np.ndarray
     hair: np.ndarray
     orientation: np.ndarray
-    sdf: np.ndarray
-    spec: GridSpec
+    sdf: BoxGrid
     stats: dict = field(default_factory=dict)
+
+    @property
+    def spec(self) -> GridSpec:
+        """The extraction grid."""
+        return self.sdf.spec
 
 
 def student_sdf_fn(model: Student, trigrid: Tensor) -> SDFFn:
@@ -74,24 +80,25 @@ def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
     return torch.cat(hair).numpy(), torch.cat(orient).numpy()
 
 
-def _marching_cubes_cropped(grid: np.ndarray, spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
+def _marching_cubes_cropped(grid: BoxGrid) -> tuple[np.ndarray, np.ndarray]:
     """Marching cubes on the bounding box of the inside voxels (plus one voxel): the same mesh as
     on the whole grid (outside that box every value is positive) except for the cap where a shape
     leaves the grid (its interpolation against the padding value shifts by a fraction of a voxel),
-    at a fraction of the cost — a head fills about a tenth of the extraction cube."""
-    inside = grid < 0
+    at a fraction of the cost — a head fills about a tenth of the extraction cube. The inside
+    voxels all lie in the grid's box, and so does that bounding box (the sparse grid's box is a
+    coarse cell wider)."""
+    spec = grid.spec
+    inside = grid.values < 0
     if not inside.any():
-        return marching_cubes(grid, spec.bound)
-    r = spec.resolution
+        return marching_cubes(grid.full(), spec.bound)
+    start = np.asarray(grid.start, np.int64)
     lo, hi = [], []
     for axis in range(3):
         other = tuple(a for a in range(3) if a != axis)
-        idx = np.nonzero(inside.any(axis=other))[0]
+        idx = np.nonzero(inside.any(axis=other))[0] + start[axis]
         lo.append(max(int(idx[0]) - 1, 0))
-        hi.append(min(int(idx[-1]) + 2, r))
-    sub = grid[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
-    origin = spec.axis()[lo]
-    return marching_cubes_box(sub, origin, spec.spacing)
+        hi.append(min(int(idx[-1]) + 2, spec.resolution))
+    return marching_cubes_box(grid.crop(lo, hi), spec.axis()[lo], spec.spacing)
 
 
 def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, sparse: bool = True,
@@ -106,12 +113,12 @@ def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, 
     fn = student_sdf_fn(model, trigrid)
     t0 = time.perf_counter()
     if sparse:
-        grid, gstats = sparse_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk, progress=progress)
+        grid, gstats = sparse_sdf_box(fn, spec, device=trigrid.device, chunk=chunk, progress=progress)
     else:
-        grid = dense_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk)
+        grid = BoxGrid.whole(dense_sdf_grid(fn, spec, device=trigrid.device, chunk=chunk), spec)
         gstats = {"evaluations": spec.resolution ** 3, "repair": {"evaluations": 0, "seconds": 0.0}}
     t1 = time.perf_counter()
-    verts, faces = _marching_cubes_cropped(grid, spec)
+    verts, faces = _marching_cubes_cropped(grid)
     t2 = time.perf_counter()
     hair, orient = vertex_attributes(model, trigrid, verts)
     t3 = time.perf_counter()
@@ -120,4 +127,4 @@ def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, 
              "grid_repair_seconds": float(gstats["repair"]["seconds"]), "grid_seconds": t1 - t0,
              "marching_cubes_seconds": t2 - t1, "attributes_seconds": t3 - t2,
              "vertices": len(verts), "faces": len(faces)}
-    return HeadMesh(verts, faces, hair, orient, grid, spec, stats)
+    return HeadMesh(verts, faces, hair, orient, grid, stats)

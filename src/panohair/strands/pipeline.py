@@ -46,8 +46,8 @@ def strand_fields(ex: Extraction) -> tuple[GridField, GridField]:
     volume = GridField.from_numpy(vol.field, vol.origin, vol.spacing)
     start = vol.stats["crop_start"]
     shape = vol.field.shape
-    crop = tuple(slice(a, a + n) for a, n in zip(start, shape))
-    surface = GridField.from_numpy(surface_distance(ex.head.sdf[crop], vol.spacing), vol.origin, vol.spacing)
+    sdf = ex.head.sdf.crop(start, [a + n for a, n in zip(start, shape)])
+    surface = GridField.from_numpy(surface_distance(sdf, vol.spacing), vol.origin, vol.spacing)
     return volume, surface
 
 

@@ -134,7 +134,7 @@ def hair_volume_field(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08,
     # 0.001 on five seeds, 2.2× faster on the slowest).
     stride = coarse_stride(h)
     sx, sy, sz = _crop(spec, head.vertices[is_hair], depth + 2 * h * stride, stride)
-    sdf = head.sdf[sx, sy, sz]
+    sdf = head.sdf.crop([a.start for a in (sx, sy, sz)], [a.stop for a in (sx, sy, sz)])
     axis = spec.axis()
     origin = np.array([axis[s.start] for s in (sx, sy, sz)], np.float32)
 

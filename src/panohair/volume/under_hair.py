@@ -21,7 +21,6 @@ that nearest vertex is hair, and no skin vertex (the mesh's others) lies within 
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from panohair.extract.head import HeadMesh
@@ -47,8 +46,7 @@ def depth_under_surface(head: HeadMesh, points: np.ndarray, tree: cKDTree | None
     tree = cKDTree(head.vertices) if tree is None else tree
     dist, nearest = tree.query(np.asarray(points, np.float64))
     spec = head.spec
-    idx = (np.asarray(points, np.float64) + spec.bound) / spec.spacing
-    s = ndimage.map_coordinates(head.sdf, idx.T, order=1, mode="nearest")
+    s = head.sdf.sample((np.asarray(points, np.float64) + spec.bound) / spec.spacing)
     return np.where(s < 0, dist, -dist).astype(np.float32), nearest
 
 
