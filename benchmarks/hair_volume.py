@@ -15,8 +15,10 @@ on their own); ``--surface truth`` or ``--labels truth`` replaces only one of th
 student's errors costs the IoU); ``--scalp truth`` replaces the pipeline's head model by the
 seed's true head and ``--scalp skin-fit`` fits the template to the student's skin vertices per
 head (scale and translation: a per-head fit to the skin alone; their timings include the
-pipeline's volume computed first). Peak memory is the process's
-ru_maxrss (includes Python + torch, ~0.3 GiB).
+pipeline's volume computed first). Peak memory: the pipeline's, the largest resident set
+between a seed's start and its volume (Linux VmHWM, reset per seed through /proc/self/clear_refs;
+includes Python + torch, ~0.3 GiB, and not the benchmark's own checks after it), and the
+process's ru_maxrss over the whole run (those checks included).
 With the student, the last line also gives |∇s| at its surface vertices (untimed).
 
 Baseline measured in the same run: the first seed is also extracted with the dense SDF grid (the
@@ -49,6 +51,29 @@ def _truth_occupancy(heads, vol) -> np.ndarray:
             head, hair = heads.sdf_parts(p)
             out[i] = (torch.maximum(hair, -head)[0] < 0).reshape(occ.shape[1:]).numpy()
     return out
+
+
+def _reset_peak() -> bool:
+    """Reset the process's resident-set high-water mark (Linux ≥ 4.0; ru_maxrss with it); False
+    where it cannot."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_gib() -> float:
+    """The resident-set high-water mark since the last reset (GiB; ru_maxrss where no VmHWM)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024 ** 2
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
 
 
 def _gradient_norms(model, trigrid, vertices: np.ndarray, chunk: int = 1 << 16) -> np.ndarray:
@@ -123,8 +148,11 @@ def main() -> None:
         setup = replace(setup, head_fit=args.head_fit, under_hair=fit_args)
     spec = GridSpec(args.resolution, 0.75)
     rows, grads = [], []
+    windowed, process_peak = True, 0.0
     for seed in seeds:
         heads = SyntheticHeads.from_seed(seed)
+        process_peak = max(process_peak, _peak_gib())  # the reset clears ru_maxrss too
+        windowed &= _reset_peak()
         t0 = time.perf_counter()
         if args.truth_fields or mixed:
             from panohair.teachers.registry import seed_latent
@@ -154,8 +182,10 @@ def main() -> None:
             scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args)
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
+            pipeline_peak = _peak_gib()
         else:
             ex, timings = extract_seed(setup, seed)
+            pipeline_peak = _peak_gib()
             vol, scalp = ex.volume, ex.scalp
             grid_stats = ex.head.stats
             timings = {**timings, "total": sum(timings.values())}
@@ -169,13 +199,13 @@ def main() -> None:
         iou = float((occ & truth).sum() / union) if union else 0.0
         closed = bool(len(vol.faces)) and is_watertight(vol.faces) and is_manifold(vol.faces, len(vol.vertices))
         row = {"seed": seed, "iou": round(iou, 4), "closed": closed, "faces": len(vol.faces),
-               "stretch": [round(a, 4) for a in scalp.stretch], "shrink": round(scalp.shrink, 4), "seconds": round(timings["total"], 3), "evaluations": int(grid_stats["grid_evaluations"]),
+               "stretch": [round(a, 4) for a in scalp.stretch], "shrink": round(scalp.shrink, 4), "seconds": round(timings["total"], 3), "peak_gib": round(pipeline_peak, 3), "evaluations": int(grid_stats["grid_evaluations"]),
                "repair_evaluations": int(grid_stats["grid_repair_evaluations"]),
                "repair_seconds": round(float(grid_stats["grid_repair_seconds"]), 3),
                "timings": {k: round(v, 3) for k, v in timings.items()}}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2
+    peak = max(process_peak, _peak_gib())
     baseline = ""
     if not args.no_dense_baseline and not mixed:
         if args.truth_fields:
@@ -195,6 +225,7 @@ def main() -> None:
         baseline = (f"; seed {seeds[0]} with {what_dense}: {dense_s:.1f} s vs {sparse_s:.1f} s sparse "
                     f"({dense_s / sparse_s:.1f}x), {dense_evals:.2e} vs {rows[0]['evaluations']:.2e} evaluations "
                     f"({dense_evals / rows[0]['evaluations']:.0f}x fewer)")
+    pipeline = max(r["peak_gib"] for r in rows)
     ious = np.array([r["iou"] for r in rows])
     secs = np.array([r["seconds"] for r in rows])
     what = ("exact teacher fields" if args.truth_fields else "student" if not mixed
@@ -206,7 +237,8 @@ def main() -> None:
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "
           f"manifold) {sum(r['closed'] for r in rows)} of {len(rows)}; latent → volume median {np.median(secs):.1f} s "
-          f"(max {secs.max():.1f} s); peak RSS {peak:.2f} GiB{baseline}")
+          f"(max {secs.max():.1f} s); peak RSS {pipeline:.2f} GiB in the pipeline{'' if windowed else ' (not windowed here)'}, "
+          f"{peak:.2f} GiB in the process{baseline}")
     rep = np.array([r["repair_evaluations"] for r in rows])
     rep_s = np.array([r["repair_seconds"] for r in rows])
     shrunk = np.array([r["shrink"] for r in rows])
