@@ -17,7 +17,8 @@ Shapes, over [-bound, bound]³ (default [-0.75, 0.75]³):
 
 Each path runs in its own (spawned) process, so the seconds and the peak memory
 (resource.getrusage ru_maxrss of that process, which includes ~0.3 GiB for Python + torch) are
-those of that path alone; both write their grid to a temporary .npy that the parent compares:
+those of that path alone (the sparse path's grid as the pipeline keeps it, on its box:
+``sparse_sdf_box``); both write their grid to a temporary .npy that the parent compares:
 marching cubes on both, the larger of the two one-sided max nearest-vertex distances (voxels),
 Euler characteristic V − E + F and connected components; the sparse path's crossing-edge repair
 (its evaluations are part of the sparse count) is reported on its own line, and ``--no-repair``
@@ -105,7 +106,7 @@ def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, 
         CountingSDF,
         GridSpec,
         dense_sdf_grid,
-        sparse_sdf_grid,
+        sparse_sdf_box,
     )
 
     dev = torch.device(device)
@@ -117,13 +118,14 @@ def _child(path, shape, mode, resolution, bound, coarse, margin, chunk, device, 
         grid = dense_sdf_grid(fn, spec, device=dev, chunk=chunk)
         stats = {"levels": [], "repair": None}
     else:
-        grid, stats = sparse_sdf_grid(fn, spec, coarse=coarse, margin=margin, device=dev, chunk=chunk,
-                                       repair=repair)
+        grid, stats = sparse_sdf_box(fn, spec, coarse=coarse, margin=margin, device=dev, chunk=chunk,
+                                      repair=repair)
     seconds = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    np.save(path, grid)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # the box, as the pipeline holds it
+    np.save(path, grid if mode == "dense" else grid.full())
     queue.put({"evaluations": fn.evaluations, "seconds": seconds, "peak_kib": peak, "base_kib": base,
-                   "levels": stats["levels"], "repair": stats["repair"], "max_batch": fn.max_batch})
+                   "levels": stats["levels"], "repair": stats["repair"], "max_batch": fn.max_batch,
+               "box": stats.get("box")})
 
 
 def _run(ctx, tmp, mode, shape, args):
@@ -194,7 +196,8 @@ def main() -> None:
             mib = lambda kib: kib / 1024
             print(f"  {shape} peak RSS: sparse {mib(sp['peak_kib']):.0f} MiB, dense {mib(de['peak_kib']):.0f} MiB "
                   f"(process before the grid: {mib(sp['base_kib']):.0f} / {mib(de['base_kib']):.0f} MiB; "
-                  f"largest sdf_fn batch {sp['max_batch']:,} / {de['max_batch']:,} points)")
+                  f"largest sdf_fn batch {sp['max_batch']:,} / {de['max_batch']:,} points; the sparse grid's "
+                  f"box {' x '.join(map(str, sp['box']))}, {np.prod(sp['box']) / r**3:.0%} of the cube)")
             print(f"  {shape} surfaces: {agree['vertices_a']:,} dense vs {agree['vertices_b']:,} sparse vertices, "
                   f"Euler {agree['euler_a']} vs {agree['euler_b']}, components {agree['components_a']} vs "
                   f"{agree['components_b']}, voxels with a different sign {signs:.2e} "
