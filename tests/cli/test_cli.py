@@ -1,5 +1,6 @@
 """The command-line contract: --help, --version, one-line errors with exit status 2."""
 
+import os
 import subprocess
 import sys
 
@@ -30,6 +31,18 @@ def test_every_command_has_help():
         r = run(name, "--help")
         assert r.returncode == 0, (name, r.stderr)
         assert "usage: panohair " + name in r.stdout
+
+
+def test_a_closed_pipe_ends_help_quietly():
+    # `panohair extract --help | head`: the reader is gone before the help is written.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        r = subprocess.run([sys.executable, "-m", "panohair.cli", "extract", "--help"], stdout=write_end,
+                           stderr=subprocess.PIPE, text=True, env={"PANOHAIR_PROGRESS": "0", "PATH": "/usr/bin:/bin"})
+    finally:
+        os.close(write_end)
+    assert r.returncode == 141 and "Traceback" not in r.stderr, r.stderr
 
 
 def test_no_arguments_prints_usage_and_fails():
