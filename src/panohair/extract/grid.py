@@ -435,20 +435,11 @@ def _fill_cells(out: np.ndarray, mins: np.ndarray, corners: np.ndarray, stride: 
         _write(out, ijk.reshape(-1, 3), fix(vals.reshape(-1)))
 
 
-def sparse_sdf_grid(
-    sdf_fn: SDFFn,
-    spec: GridSpec | None = None,
-    coarse: int = 32,
-    margin: float = 1.0,
-    device=None,
-    chunk: int = 2**20,
-    progress: Progress | None = None,
-    repair: bool = True,
-) -> tuple[np.ndarray, dict]:
+def sparse_sdf_grid(sdf_fn: SDFFn, spec: GridSpec | None = None, **options) -> tuple[np.ndarray, dict]:
     """The SDF grid by coarse-to-fine refinement near the zero level set (module docstring), as
-    one (R, R, R) array: :func:`sparse_sdf_box`'s grid written out in full (the same arguments
-    and stats)."""
-    grid, stats = sparse_sdf_box(sdf_fn, spec, coarse, margin, device, chunk, progress, repair)
+    one (R, R, R) array: :func:`sparse_sdf_box`'s grid written out in full (its options, by
+    keyword, and its stats)."""
+    grid, stats = sparse_sdf_box(sdf_fn, spec, **options)
     return grid.full(), stats
 
 
