@@ -115,6 +115,10 @@ class TrainConfig:
     found by bisection between the uniform box points), besides the uniform ones (0 to 8192; 0:
     uniform only). Measured, 800 geometry steps from one checkpoint: occupancy IoU with the teacher 0.889
     without them, 0.917 with 4096; hair-volume IoU (256³, seeds 1000–1019) 0.566 vs 0.613."""
+    normal: float = 0.0
+    """Weight of the normal term in the geometry warm-up (ours; 0 = off): 1 − cos between the
+    SDF's gradient and the teacher's normal (−∇σ by central differences, any teacher) at the
+    near-surface points (needs --near-surface > 0). Why: train/losses.py LossWeights."""
     checkpoint_every: int = 100
     """Steps between checkpoints (a killed run loses at most this many)."""
     log_every: int = 10

@@ -15,6 +15,7 @@ from panohair.train.losses import (
     eikonal_loss,
     hair_bce,
     image_mse,
+    normal_loss,
     occupancy_bce,
     projection_loss,
     tangential_loss,
@@ -250,6 +251,27 @@ def test_eikonal_zero_for_true_sdf_gradient():
     z = torch.zeros(4, 3, requires_grad=True)  # a vanishing gradient: finite loss and gradient
     eikonal_loss(z).backward()
     assert torch.isfinite(z.grad).all()
+
+
+def test_normal_loss_is_zero_when_aligned_and_signed():
+    g = torch.Generator().manual_seed(0)
+    n = F.normalize(torch.randn(300, 3, generator=g), dim=-1)
+    assert normal_loss(4.0 * n, n).item() < 1e-6  # any gradient length
+    assert abs(normal_loss(-n, n).item() - 2.0) < 1e-6  # inward: the worst case, not sign-free
+    r = torch.randn(300, 3, generator=g)
+    t = r - (r * n).sum(-1, keepdim=True) * n
+    assert abs(normal_loss(t, n).item() - 1.0) < 1e-5
+    angle = 0.3
+    tilted = _rotate(n, F.normalize(t, dim=-1).cross(n, dim=-1), angle)
+    assert abs(normal_loss(tilted, n).item() - (1 - math.cos(angle))) < 1e-5
+    w = torch.cat([torch.ones(150), torch.zeros(150)])
+    mixed = torch.cat([n[:150], -n[150:]])
+    assert normal_loss(mixed, n, w).item() < 1e-6  # masked rows do not count
+    zero = torch.zeros(2, 3, requires_grad=True)  # a vanishing gradient: finite loss and gradient
+    normal_loss(zero, n[:2]).backward()
+    assert torch.isfinite(zero.grad).all()
+    with pytest.raises(ValueError):
+        normal_loss(n, n[:, :2])
 
 
 def test_hair_bce_matches_torch():

@@ -1,10 +1,12 @@
 """Distillation training: the loss falls on a repeated batch, and resuming is exact."""
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import torch
+import torch.nn.functional as F
 
 from panohair.config import TrainConfig
 from panohair.errors import InputError
@@ -186,6 +188,72 @@ def test_near_surface_points_lie_on_the_teachers_surface():
     assert torch.equal(exact[1], box[1, :500])  # no crossing: the uniform points are kept
     noisy = near_surface_points(teacher, z, box, inside, 500, 0.01, g)[0].norm(dim=-1) - teacher.radius
     assert 0.003 < noisy.std() < 0.015 and noisy.abs().mean() < 0.01
+
+
+class _SmoothSphereTeacher(_SphereTeacher):
+    """The same sphere with an SDF teacher's density (Eq. 1 of the exact distance), off-centre."""
+
+    centre = torch.tensor([0.05, -0.02, 0.03])
+
+    def density(self, z, points, beta=0.01):
+        from panohair.render.sdf2dens import sdf_to_density
+
+        return sdf_to_density((points - self.centre).norm(dim=-1) - self.radius, beta)
+
+    def surface_density(self, beta=0.01):
+        return 0.5 / beta
+
+
+def test_teacher_normals_point_outward_and_flag_flat_density():
+    from panohair.train.trainer import teacher_normals
+
+    teacher = _SmoothSphereTeacher()
+    g = torch.Generator().manual_seed(2)
+    d = F.normalize(torch.randn(1, 400, 3, generator=g), dim=-1)
+    r = teacher.radius + (torch.rand(1, 400, 1, generator=g) - 0.5) * 0.03  # within 15 mm of it
+    normals, ok = teacher_normals(teacher, torch.zeros(1, 512), teacher.centre + r * d)
+    assert ok.all()
+    angle = torch.rad2deg(torch.acos((normals * d).sum(-1).clamp(-1, 1)))
+    assert angle.max() < 0.5, angle.max()  # the radial direction, outward
+    # The step-function sphere has no density gradient off its surface: nothing to align with.
+    flat, ok_flat = teacher_normals(_SphereTeacher(), torch.zeros(1, 512), torch.full((1, 5, 3), 0.4))
+    assert not ok_flat.any() and torch.equal(flat, torch.zeros_like(flat))
+
+
+def test_the_normal_term_trains_the_sdf_in_the_warmup_only_when_asked(tmp_path):
+    from panohair.train.trainer import warmup_terms
+
+    teacher = SyntheticTeacher(SMALL_TEACHER)
+    trainer = Trainer(small(tmp_path / "a", warmup_steps=2, steps=2, near_surface=256, normal=1.0),
+                      teacher=teacher)
+    z, trigrid = trainer._warmup_latents(0)
+    g = torch.Generator().manual_seed(0)
+    terms, _ = warmup_terms(trainer.model, teacher, z, trigrid, g, near_surface=256, normal=True)
+    assert set(terms) == {"occupancy", "eikonal", "normal"}
+    # From the initial sphere the teacher's head normals differ: a positive term ...
+    assert 0.0 < terms["normal"].item() < 2.0
+    trainer.model.zero_grad()
+    terms["normal"].backward()
+    sdf_grads = [p.grad for p in trainer.model.sdf_parameters()]
+    # ... whose gradient reaches the SDF's readout and nothing that does not shape it.
+    assert any(gr is not None and gr.abs().sum() > 0 for gr in sdf_grads)
+    assert all(p.grad is None for p in trainer.model.attribute_parameters())
+    g = torch.Generator().manual_seed(0)
+    plain, _ = warmup_terms(trainer.model, teacher, z, trigrid, g, near_surface=256)
+    assert set(plain) == {"occupancy", "eikonal"}
+    assert plain["occupancy"].item() == terms["occupancy"].item()  # the same draws either way
+    rows = trainer.run()
+    assert all("raw/normal" in r and math.isfinite(r["raw/normal"]) for r in rows)
+
+
+@pytest.mark.parametrize("args", [["--normal", "-1"], ["--normal", "1", "--near-surface", "0"]])
+def test_a_bad_normal_weight_is_a_one_line_error(tmp_path, capsys, args):
+    from panohair.cli import main
+
+    assert main(["train", "--out", str(tmp_path), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--normal" in err[0]
+    assert not (tmp_path / "checkpoint.json").exists()
 
 
 def test_near_surface_occupancy_points_train_and_resume_exactly(tmp_path):

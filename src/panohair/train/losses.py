@@ -35,6 +35,7 @@ __all__ = [
     "eikonal_loss",
     "hair_bce",
     "image_mse",
+    "normal_loss",
     "occupancy_bce",
     "projection_loss",
     "tangential_loss",
@@ -42,7 +43,7 @@ __all__ = [
     "weighted_terms",
 ]
 
-TERM_NAMES = ("density", "occupancy", "image", "hair", "tangential", "projection", "eikonal")
+TERM_NAMES = ("density", "occupancy", "image", "hair", "tangential", "projection", "eikonal", "normal")
 """The loss-term names :func:`total_loss` accepts."""
 
 
@@ -65,6 +66,11 @@ class LossWeights:
         IoU of 0.79 with 0.1 and 0.86 with 0.01 (mean of seeds 1000–1002); the price is a steeper
         field near the surface (median |∇s| 1.7 where |s| < 0.03), which β absorbs in rendering
         and normalising absorbs in the normals. Set 0 for the paper's exact loss.
+    normal: our addition (:func:`normal_loss`, geometry warm-up only), 0 by default: the SDF's
+        normal against the teacher's near its surface. The occupancy term places the surface but
+        only constrains its slope through the signs around it: the tenth student's normals at its
+        hair surface points were 14.3° from the teacher's (seeds 1000–1002), which alone makes
+        L_tan of the *true* orientations 0.156 on the student's surface, above the target 0.10.
     """
 
     density: float = 1e-4
@@ -75,6 +81,7 @@ class LossWeights:
     projection: float = 10.0
     eikonal: float = 0.01
     occupancy: float = 1.0
+    normal: float = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -202,6 +209,21 @@ def tangential_loss(orientation: Tensor, normal: Tensor, weight: Tensor | None =
     n = normal.to(o) / _safe_norm(normal.to(o), keepdim=True)
     cos = (o * n).sum(-1).abs()
     return _weighted_mean(cos, weight)
+
+
+def normal_loss(grad: Tensor, target: Tensor, weight: Tensor | None = None) -> Tensor:
+    """Normal alignment (ours; see :class:`LossWeights`): mean 1 − cos(∇s, n_teacher).
+
+    grad: (..., 3) the student's SDF gradients (built with ``create_graph=True``); target: (...,
+    3) the teacher's outward normals there (any length; a zero row gives cos 0, so mask it with
+    ``weight``); weight: optional (...) weights. Returns a scalar in [0, 2]: 0 where ∇s points
+    along the teacher's normal. Signed: an inward-pointing gradient is the worst case, as it is a
+    wrong inside/outside.
+    """
+    if grad.shape != target.shape or grad.shape[-1] != 3:
+        raise ValueError(f"grad and target must both be (..., 3), got {tuple(grad.shape)}, {tuple(target.shape)}")
+    cos = (grad * target.to(grad)).sum(-1) / (_safe_norm(grad) * _safe_norm(target.to(grad)))
+    return _weighted_mean(1.0 - cos, weight)
 
 
 OCCUPANCY_SCALE = 0.02

@@ -57,6 +57,7 @@ from panohair.train.losses import (
     LossWeights,
     density_l1,
     eikonal_loss,
+    normal_loss,
     hair_bce,
     image_mse,
     occupancy_bce,
@@ -196,20 +197,49 @@ def phase_learning_rate(step: int, cfg: TrainConfig) -> float:
 
 def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: Tensor, beta: float,
                   near_surface: int = 0, generator: torch.Generator | None = None,
-                  extra: Tensor | None = None) -> Tensor:
+                  extra: Tensor | None = None) -> tuple[Tensor, Tensor | None]:
     """Occupancy BCE against the teacher's inside/outside at uniform world points (B, M, 3), at
     ``near_surface`` more points per latent around the teacher's surface (:func:`near_surface_points`,
     found from the uniform points' labels) and at ``extra`` points (B, E, 3) (the rays' samples,
-    which cluster and so are no help in finding the surface)."""
+    which cluster and so are no help in finding the surface). Returns the BCE and the
+    near-surface points (B, near_surface, 3) (None when there are none)."""
     inside = teacher_inside(teacher, z, points, beta)
     parts, labels = [points], [inside]
+    near = None
     if near_surface > 0:
-        parts.append(near_surface_points(teacher, z, points, inside, near_surface, beta, generator))
+        near = near_surface_points(teacher, z, points, inside, near_surface, beta, generator)
+        parts.append(near)
     if extra is not None:
         parts.append(extra)
     for more in parts[1:]:
         labels.append(teacher_inside(teacher, z, more, beta))
-    return occupancy_bce(model.sdf(trigrid, torch.cat(parts, dim=1)), torch.cat(labels, dim=1).float())
+    bce = occupancy_bce(model.sdf(trigrid, torch.cat(parts, dim=1)), torch.cat(labels, dim=1).float())
+    return bce, near
+
+
+NORMAL_STEP = 1e-3
+"""Central-difference step (world units, 1 mm) of :func:`teacher_normals`."""
+NORMAL_BETA = 0.05
+"""The Eq. 1 β at which :func:`teacher_normals` reads an SDF teacher's density: wide enough that
+σ keeps float32 precision 15 mm (3 σ of the near-surface scatter) inside the surface, where
+1 − ½·e^(s/β) rounds to 1 at the student's β ≈ 10⁻³. Only the direction of ∇σ is used, which
+does not depend on β for such a teacher; PanoHead ignores it."""
+
+
+@torch.no_grad()
+def teacher_normals(teacher, z: Tensor, points: Tensor, step: float = NORMAL_STEP) -> tuple[Tensor, Tensor]:
+    """The teacher's outward surface normals (B, M, 3) at world points (B, M, 3), for any teacher:
+    −∇σ by central differences of its density (which rises inward), normalised; and (B, M) bool,
+    False where that gradient vanishes (far from a surface, or deep inside) and the normal is
+    meaningless (those rows are zero)."""
+    b, m, _ = points.shape
+    e = torch.eye(3, dtype=points.dtype, device=points.device) * step
+    shifted = torch.cat([points + e[i] for i in range(3)] + [points - e[i] for i in range(3)], dim=1)
+    sigma = teacher.density(z, shifted, beta=NORMAL_BETA).reshape(b, 6, m)
+    grad = -(sigma[:, :3] - sigma[:, 3:]).transpose(1, 2) / (2 * step)  # (B, M, 3), outward
+    norm = torch.linalg.vector_norm(grad, dim=-1)
+    ok = norm > 1e-6 * norm.amax().clamp_min(1e-30)
+    return torch.where(ok[..., None], grad / norm.clamp_min(1e-30)[..., None], torch.zeros_like(grad)), ok
 
 
 def box_points(n_lat: int, count: int, generator: torch.Generator, device) -> Tensor:
@@ -228,7 +258,7 @@ def occupancy_term(model: Student, teacher, z: Tensor, trigrid: Tensor, origins:
     pick = torch.randint(0, ts.shape[1], (n_lat, OCCUPANCY_POINTS), generator=generator).to(trigrid.device)
     ray = (pick // out.t_samples.shape[-1])[..., None].expand(-1, -1, 3)
     on_rays = origins.gather(1, ray) + ts.gather(1, pick)[..., None] * dirs.gather(1, ray)
-    return _occupancy_at(model, teacher, z, trigrid, box, beta, near_surface, generator, extra=on_rays)
+    return _occupancy_at(model, teacher, z, trigrid, box, beta, near_surface, generator, extra=on_rays)[0]
 
 
 WARMUP_EIKONAL_POINTS = 4096
@@ -236,9 +266,10 @@ WARMUP_EIKONAL_POINTS = 4096
 
 
 def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator: torch.Generator,
-                 near_surface: int = 0) -> tuple[dict[str, Tensor], dict]:
+                 near_surface: int = 0, normal: bool = False) -> tuple[dict[str, Tensor], dict]:
     """A geometry warm-up step: the occupancy term at uniform box points, and the eikonal term at
-    some of them; nothing rendered.
+    some of them; with ``normal`` also the normal term (train/losses.py :func:`normal_loss`) at the
+    near-surface points, against :func:`teacher_normals`; nothing rendered.
 
     The paper's density term already supervises the SDF at 3D points; what it cannot do is reach a
     surface many β away (train/losses.py LossWeights). A few thousand such steps (≈ 0.5 s each
@@ -251,9 +282,14 @@ def warmup_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, generator:
     """
     beta = float(model.sdf2dens.beta.detach())
     points = box_points(z.shape[0], 2 * OCCUPANCY_POINTS, generator, trigrid.device)
-    terms = {"occupancy": _occupancy_at(model, teacher, z, trigrid, points, beta, near_surface, generator)}
+    occupancy, near = _occupancy_at(model, teacher, z, trigrid, points, beta, near_surface, generator)
+    terms = {"occupancy": occupancy}
     _, grad = model.sdf_and_normal(trigrid, points[:, :WARMUP_EIKONAL_POINTS], create_graph=True)
     terms["eikonal"] = eikonal_loss(grad.reshape(-1, 3))
+    if normal and near is not None:
+        target, ok = teacher_normals(teacher, z, near)
+        _, grad_near = model.sdf_and_normal(trigrid, near, create_graph=True)
+        terms["normal"] = normal_loss(grad_near.reshape(-1, 3), target.reshape(-1, 3), ok.reshape(-1).float())
     return terms, {"beta": beta}
 
 
@@ -353,6 +389,8 @@ class Trainer:
                 f"--lr-end {cfg.lr_end} must be a positive number")
         require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
+        require(cfg.normal >= 0 and math.isfinite(cfg.normal), f"--normal {cfg.normal} must be a finite weight ≥ 0")
+        require(cfg.normal == 0 or cfg.near_surface > 0, "--normal needs near-surface points (--near-surface > 0)")
         require(not (cfg.attributes_only and cfg.warmup_steps > 0),
                 "--attributes-only trains no geometry, so it has no warm-up; pass --warmup-steps 0")
         self.cfg = cfg
@@ -379,7 +417,7 @@ class Trainer:
                 p.requires_grad_(id(p) in trained)
         self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad], lr=cfg.lr)
         self.weights = LossWeights(density_decay_end=cfg.density_decay_end, eikonal=cfg.eikonal,
-                                   occupancy=cfg.occupancy,
+                                   occupancy=cfg.occupancy, normal=cfg.normal,
                                    tangential=LossWeights.tangential if cfg.tangential else 0.0)
         self.step = 0
         self.out = ensure_dir(cfg.out) if self.rank == 0 else Path(cfg.out)
@@ -441,7 +479,8 @@ class Trainer:
         g = step_generator(cfg.seed, self.rank, self.step if batch_step is None else batch_step)
         if self.step < cfg.warmup_steps:
             z, trigrid = self._warmup_latents(self.step if batch_step is None else batch_step)
-            terms, info = warmup_terms(self.model, self.teacher, z, trigrid, g, cfg.near_surface)
+            terms, info = warmup_terms(self.model, self.teacher, z, trigrid, g, cfg.near_surface,
+                                       normal=cfg.normal > 0)
             loss = total_loss(terms, self.weights, self.step)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
