@@ -12,7 +12,10 @@ hair points are those the teacher labels hair):
 - ``true@st``: the true SDF at those points moved onto the student's zero set by three Newton
   steps (the other direction of the same error);
 - ``|∇s|``: the student's gradient norm there (1 for a distance field), and the angle between its
-  normal and the true one.
+  normal and the true one;
+- ``L_tan*``: |o_true · n̂| of the teacher's TRUE orientations against the student's normals, the
+  L_tan an exact orientation head would score on this surface (a floor for the eval's L_tan,
+  whose target is 0.10; on hair points).
 
 A quick check of the geometry (about 15 s), where the hair-volume benchmark takes minutes.
 
@@ -68,7 +71,7 @@ def true_surface_points(teacher, z: torch.Tensor, count: int, generator: torch.G
 def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
     """The error figures of the module docstring over the held-out seeds (tuples of latent,
     tri-grid, true surface points (1, M, 3), hair mask (1, M))."""
-    d_all, t_all, g_all, a_all, h_all = [], [], [], [], []
+    d_all, t_all, g_all, a_all, h_all, b_all = [], [], [], [], [], []
     for z, trigrid, surf, hair in held:
         s, grad = model.sdf_and_normal(trigrid, surf)
         d_all.append((s / grad.norm(dim=-1).clamp_min(1e-9)).flatten())
@@ -77,6 +80,9 @@ def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
         _, true_grad = heads.sdf_grad(surf)
         cos = torch.nn.functional.cosine_similarity(grad, true_grad, dim=-1).clamp(-1, 1)
         a_all.append(torch.rad2deg(torch.acos(cos)).flatten())
+        with torch.no_grad():
+            o_true = heads.orientation(surf)
+        b_all.append(torch.nn.functional.cosine_similarity(o_true, grad, dim=-1).abs().flatten())
         x = surf
         for _ in range(3):
             s, grad = model.sdf_and_normal(trigrid, x)
@@ -85,13 +91,14 @@ def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
             t_all.append(heads.sdf(x).flatten())
         h_all.append(hair.flatten())
     d, t = torch.cat(d_all) * MM, torch.cat(t_all) * MM
-    g, a, h = torch.cat(g_all), torch.cat(a_all), torch.cat(h_all)
+    g, a, h, b = torch.cat(g_all), torch.cat(a_all), torch.cat(h_all), torch.cat(b_all)
     out = {}
     for name, m in (("all", torch.ones_like(h)), ("hair", h)):
         out[name] = {
             "d_mean_mm": d[m].abs().mean().item(), "d_median_mm": d[m].abs().median().item(),
             "d_signed_mm": d[m].mean().item(), "true_at_student_mm": t[m].abs().mean().item(),
             "grad_median": g[m].median().item(), "normal_deg": a[m].mean().item(),
+            "true_l_tan": b[m].mean().item(),
         }
     return out
 
@@ -208,12 +215,12 @@ def main() -> None:
         print(f"refit to the true SDF on {args.train_seeds} ({args.iterations} iterations, {seconds:.0f} s"
               f"{', fresh trunk' if args.fresh else ''})")
     print(f"{'':8s} {'points':6s} {'|d| mean':>9s} {'median':>7s} {'signed':>7s} {'true@st':>8s} "
-          f"{'|∇s|':>6s} {'normal':>7s}")
+          f"{'|∇s|':>6s} {'normal':>7s} {'L_tan*':>7s}")
     for name, row in rows.items():
         for part, r in row.items():
             print(f"{name:8s} {part:6s} {r['d_mean_mm']:7.2f}mm {r['d_median_mm']:5.2f}mm "
                   f"{r['d_signed_mm']:+5.2f}mm {r['true_at_student_mm']:6.2f}mm {r['grad_median']:6.2f} "
-                  f"{r['normal_deg']:6.1f}°")
+                  f"{r['normal_deg']:6.1f}° " + (f"{r['true_l_tan']:7.3f}" if part == "hair" else f"{'':7s}"))
     if "refit" in rows:
         ratio = rows["refit"]["hair"]["d_mean_mm"] / rows["student"]["hair"]["d_mean_mm"]
         print(f"refit / student, hair |d| mean: {ratio:.2f}")

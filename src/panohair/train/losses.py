@@ -68,9 +68,9 @@ class LossWeights:
         and normalising absorbs in the normals. Set 0 for the paper's exact loss.
     normal: our addition (:func:`normal_loss`, geometry warm-up only), 0 by default: the SDF's
         normal against the teacher's near its surface. The occupancy term places the surface but
-        only constrains its slope through the signs around it: the tenth student's normals at its
-        hair surface points were 14.3° from the teacher's (seeds 1000–1002), which alone makes
-        L_tan of the *true* orientations 0.156 on the student's surface, above the target 0.10.
+        only constrains its slope through the signs around it: the tenth student's normals at the
+        teacher's hair surface are 14.0° off (benchmarks/surface_error.py, seeds 1000–1004), which
+        alone makes L_tan of the *true* orientations 0.147 on its surface, above the target 0.10.
     """
 
     density: float = 1e-4

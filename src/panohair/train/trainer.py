@@ -218,10 +218,10 @@ def _occupancy_at(model: Student, teacher, z: Tensor, trigrid: Tensor, points: T
 
 
 NORMAL_STEP = 1e-3
-"""Central-difference step (world units, 1 mm) of :func:`teacher_normals`."""
+"""Central-difference step of :func:`teacher_normals` (world units: 0.45 mm)."""
 NORMAL_BETA = 0.05
 """The Eq. 1 β at which :func:`teacher_normals` reads an SDF teacher's density: wide enough that
-σ keeps float32 precision 15 mm (3 σ of the near-surface scatter) inside the surface, where
+σ keeps float32 precision 0.015 inside the surface (3 σ of the near-surface scatter), where
 1 − ½·e^(s/β) rounds to 1 at the student's β ≈ 10⁻³. Only the direction of ∇σ is used, which
 does not depend on β for such a teacher; PanoHead ignores it."""
 
