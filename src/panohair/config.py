@@ -118,7 +118,8 @@ class TrainConfig:
     normal: float = 0.0
     """Weight of the normal term in the geometry warm-up (ours; 0 = off): 1 − cos between the
     SDF's gradient and the teacher's normal (−∇σ by central differences, any teacher) at the
-    near-surface points (needs --near-surface > 0). Why: train/losses.py LossWeights."""
+    near-surface points (needs --near-surface > 0 and --warmup-steps > 0). Why: train/losses.py
+    LossWeights."""
     checkpoint_every: int = 100
     """Steps between checkpoints (a killed run loses at most this many)."""
     log_every: int = 10

@@ -246,7 +246,8 @@ def test_the_normal_term_trains_the_sdf_in_the_warmup_only_when_asked(tmp_path):
     assert all("raw/normal" in r and math.isfinite(r["raw/normal"]) for r in rows)
 
 
-@pytest.mark.parametrize("args", [["--normal", "-1"], ["--normal", "1", "--near-surface", "0"]])
+@pytest.mark.parametrize("args", [["--normal", "-1"], ["--normal", "nan"], ["--normal", "1", "--near-surface", "0"],
+                                  ["--normal", "1", "--warmup-steps", "0"]])
 def test_a_bad_normal_weight_is_a_one_line_error(tmp_path, capsys, args):
     from panohair.cli import main
 

@@ -57,9 +57,9 @@ from panohair.train.losses import (
     LossWeights,
     density_l1,
     eikonal_loss,
-    normal_loss,
     hair_bce,
     image_mse,
+    normal_loss,
     occupancy_bce,
     projection_loss,
     tangential_loss,
@@ -238,7 +238,7 @@ def teacher_normals(teacher, z: Tensor, points: Tensor, step: float = NORMAL_STE
     sigma = teacher.density(z, shifted, beta=NORMAL_BETA).reshape(b, 6, m)
     grad = -(sigma[:, :3] - sigma[:, 3:]).transpose(1, 2) / (2 * step)  # (B, M, 3), outward
     norm = torch.linalg.vector_norm(grad, dim=-1)
-    ok = norm > 1e-6 * norm.amax().clamp_min(1e-30)
+    ok = norm > 1e-6 * norm.amax(dim=1, keepdim=True).clamp_min(1e-30)  # relative, per latent
     return torch.where(ok[..., None], grad / norm.clamp_min(1e-30)[..., None], torch.zeros_like(grad)), ok
 
 
@@ -391,6 +391,8 @@ class Trainer:
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
         require(cfg.normal >= 0 and math.isfinite(cfg.normal), f"--normal {cfg.normal} must be a finite weight ≥ 0")
         require(cfg.normal == 0 or cfg.near_surface > 0, "--normal needs near-surface points (--near-surface > 0)")
+        require(cfg.normal == 0 or cfg.warmup_steps > 0,
+                "--normal acts in the geometry warm-up only, and this run has none; pass --warmup-steps > 0")
         require(not (cfg.attributes_only and cfg.warmup_steps > 0),
                 "--attributes-only trains no geometry, so it has no warm-up; pass --warmup-steps 0")
         self.cfg = cfg
