@@ -75,6 +75,10 @@ class TrainConfig:
     """Projection loss in the first view only (the paper's ablation)."""
     tangential: bool = True
     """Use the tangential loss L_tan (off for the ablation)."""
+    tangential_weight: float = 10.0
+    """λ4, the weight of L_tan (the paper's 10). Raising it pulls the orientations harder toward the
+    student's tangent plane, which helps only where the student's normals are right (stop 37:
+    docs/training/tangential30/)."""
     attributes_only: bool = False
     """Train what reads a frozen geometry alone: the label and orientation trunk and heads (hair
     BCE, L_tan, L_proj) and the colour head (image MSE), with the SDF (geometry trunk, readout)

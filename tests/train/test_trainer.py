@@ -257,6 +257,32 @@ def test_a_bad_normal_weight_is_a_one_line_error(tmp_path, capsys, args):
     assert not (tmp_path / "checkpoint.json").exists()
 
 
+def test_the_tangential_weight_scales_l_tan_alone(tmp_path):
+    """--tangential-weight W: the logged L_tan term is W × its raw value, the same raw value at any
+    W on the same draws (the weight changes the update, not what is measured); --no-tangential
+    drops the term whatever the weight."""
+    rows = {}
+    for w in (10.0, 30.0):
+        trainer = Trainer(small(tmp_path / f"w{w}", attributes_only=True, tangential_weight=w),
+                          teacher=SyntheticTeacher(SMALL_TEACHER))
+        rows[w] = trainer.train_step(batch_step=0)
+        assert rows[w]["loss/tangential"] == pytest.approx(w * rows[w]["raw/tangential"], rel=1e-6)
+    assert rows[10.0]["raw/tangential"] == rows[30.0]["raw/tangential"] > 0
+    off = Trainer(small(tmp_path / "off", attributes_only=True, tangential=False, tangential_weight=30.0),
+                  teacher=SyntheticTeacher(SMALL_TEACHER)).train_step(batch_step=0)
+    assert "raw/tangential" not in off
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "inf"])
+def test_a_bad_tangential_weight_is_a_one_line_error(tmp_path, capsys, value):
+    from panohair.cli import main
+
+    assert main(["train", "--out", str(tmp_path), "--tangential-weight", value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--tangential-weight" in err[0]
+    assert not (tmp_path / "checkpoint.json").exists()
+
+
 def test_near_surface_occupancy_points_train_and_resume_exactly(tmp_path):
     cfg = dict(warmup_steps=2, steps=4, near_surface=256)
     straight = Trainer(small(tmp_path / "a", **cfg), teacher=SyntheticTeacher(SMALL_TEACHER))

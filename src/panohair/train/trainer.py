@@ -390,6 +390,8 @@ class Trainer:
         require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
         require(cfg.normal >= 0 and math.isfinite(cfg.normal), f"--normal {cfg.normal} must be a finite weight ≥ 0")
+        require(cfg.tangential_weight >= 0 and math.isfinite(cfg.tangential_weight),
+                f"--tangential-weight {cfg.tangential_weight} must be a finite weight ≥ 0")
         require(cfg.normal == 0 or cfg.near_surface > 0, "--normal needs near-surface points (--near-surface > 0)")
         require(cfg.normal == 0 or cfg.warmup_steps > 0,
                 "--normal acts in the geometry warm-up only, and this run has none; pass --warmup-steps > 0")
@@ -420,7 +422,7 @@ class Trainer:
         self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if p.requires_grad], lr=cfg.lr)
         self.weights = LossWeights(density_decay_end=cfg.density_decay_end, eikonal=cfg.eikonal,
                                    occupancy=cfg.occupancy, normal=cfg.normal,
-                                   tangential=LossWeights.tangential if cfg.tangential else 0.0)
+                                   tangential=cfg.tangential_weight if cfg.tangential else 0.0)
         self.step = 0
         self.out = ensure_dir(cfg.out) if self.rank == 0 else Path(cfg.out)
         self.history: list[dict] = []
