@@ -273,13 +273,14 @@ def test_the_tangential_weight_scales_l_tan_alone(tmp_path):
     assert "raw/tangential" not in off
 
 
+@pytest.mark.parametrize("flag", ["--tangential-weight", "--eikonal", "--occupancy"])
 @pytest.mark.parametrize("value", ["-1", "nan", "inf"])
-def test_a_bad_tangential_weight_is_a_one_line_error(tmp_path, capsys, value):
+def test_a_bad_loss_weight_is_a_one_line_error(tmp_path, capsys, flag, value):
     from panohair.cli import main
 
-    assert main(["train", "--out", str(tmp_path), "--tangential-weight", value]) == 2
+    assert main(["train", "--out", str(tmp_path), flag, value]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--tangential-weight" in err[0]
+    assert len(err) == 1 and flag in err[0]
     assert not (tmp_path / "checkpoint.json").exists()
 
 

@@ -389,9 +389,9 @@ class Trainer:
                 f"--lr-end {cfg.lr_end} must be a positive number")
         require(0 <= cfg.near_surface <= OCCUPANCY_POINTS,
                 f"--near-surface {cfg.near_surface} is out of range [0, {OCCUPANCY_POINTS}]")
-        require(cfg.normal >= 0 and math.isfinite(cfg.normal), f"--normal {cfg.normal} must be a finite weight ≥ 0")
-        require(cfg.tangential_weight >= 0 and math.isfinite(cfg.tangential_weight),
-                f"--tangential-weight {cfg.tangential_weight} must be a finite weight ≥ 0")
+        for flag, weight in (("--eikonal", cfg.eikonal), ("--occupancy", cfg.occupancy), ("--normal", cfg.normal),
+                             ("--tangential-weight", cfg.tangential_weight)):
+            require(weight >= 0 and math.isfinite(weight), f"{flag} {weight} must be a finite weight ≥ 0")
         require(cfg.normal == 0 or cfg.near_surface > 0, "--normal needs near-surface points (--near-surface > 0)")
         require(cfg.normal == 0 or cfg.warmup_steps > 0,
                 "--normal acts in the geometry warm-up only, and this run has none; pass --warmup-steps > 0")
