@@ -47,6 +47,7 @@ import torch
 from torch import nn
 
 from panohair.eval.evaluate import load_student, parse_seeds
+from panohair.eval.metrics import tangential_cosines
 from panohair.io.strands import PANOHEAD_METERS_PER_UNIT
 from panohair.teachers.synthetic.params import latent_from_seed
 from panohair.student.trigrid import sample_trigrid
@@ -82,7 +83,8 @@ def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
         a_all.append(torch.rad2deg(torch.acos(cos)).flatten())
         with torch.no_grad():
             o_true = heads.orientation(surf)
-        b_all.append(torch.nn.functional.cosine_similarity(o_true, grad, dim=-1).abs().flatten())
+        cos_t, ok_t = tangential_cosines(o_true.reshape(-1, 3), grad.reshape(-1, 3))  # as the eval's L_tan
+        b_all.append(torch.where(ok_t, cos_t.float(), torch.full_like(cos_t.float(), float("nan"))))
         x = surf
         for _ in range(3):
             s, grad = model.sdf_and_normal(trigrid, x)
@@ -98,7 +100,7 @@ def surface_error(model, teacher, held: list[tuple]) -> dict[str, float]:
             "d_mean_mm": d[m].abs().mean().item(), "d_median_mm": d[m].abs().median().item(),
             "d_signed_mm": d[m].mean().item(), "true_at_student_mm": t[m].abs().mean().item(),
             "grad_median": g[m].median().item(), "normal_deg": a[m].mean().item(),
-            "true_l_tan": b[m].mean().item(),
+            "true_l_tan": b[m].nanmean().item(),
         }
     return out
 

@@ -76,9 +76,9 @@ class TrainConfig:
     tangential: bool = True
     """Use the tangential loss L_tan (off for the ablation)."""
     tangential_weight: float = 10.0
-    """λ4, the weight of L_tan (the paper's 10). Raising it pulls the orientations harder toward the
-    student's tangent plane, which helps only where the student's normals are right (stop 37:
-    docs/training/tangential30/)."""
+    """λ4, the weight of L_tan (the paper's 10). Measured at 30 in one 300-step attribute fit: the
+    eval's L_tan about 0.004 lower, the other figures unchanged (stop 37: docs/training/tangential30/,
+    README Known limits, the normal term)."""
     attributes_only: bool = False
     """Train what reads a frozen geometry alone: the label and orientation trunk and heads (hair
     BCE, L_tan, L_proj) and the colour head (image MSE), with the SDF (geometry trunk, readout)
