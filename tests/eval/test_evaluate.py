@@ -37,6 +37,54 @@ def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
     assert json.loads((tmp_path / "a" / "metrics.json").read_text())["checkpoint_sha256"] == sidecar["sha256"]
 
 
+def test_an_interrupted_eval_goes_on_from_its_last_finished_seed(tmp_path, monkeypatch, capsys):
+    """Rows are saved after every seed; a rerun with the same arguments computes only the seeds
+    still missing and reports the figures of one uninterrupted run. A partial file from another
+    resolution, or one that does not parse, is not reused."""
+    import panohair.eval.evaluate as ev
+
+    cfg = TrainConfig(out=tmp_path / "run", steps=2, student_resolution=16, teacher_resolution=64,
+                      coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2, warmup_steps=0)
+    Trainer(cfg, teacher=SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))).run()
+    args = ["eval", "--checkpoint", str(tmp_path / "run" / "checkpoint.safetensors"), "--seeds", "1000-1002",
+            "--views", "2", "--resolution", "64", "--cache", str(tmp_path / "cache")]
+    assert main(args + ["--out", str(tmp_path / "whole")]) == 0
+    whole = json.loads((tmp_path / "whole" / "metrics.json").read_text())
+    assert whole["resumed_seeds"] == [] and not (tmp_path / "whole" / ev.PARTIAL_NAME).exists()
+
+    real, calls = ev.student_views, []
+
+    def interrupted_after(n):
+        def views(*a, **k):
+            calls.append(1)
+            if len(calls) > n:
+                raise KeyboardInterrupt
+            return real(*a, **k)
+        return views
+
+    monkeypatch.setattr(ev, "student_views", interrupted_after(2))
+    assert main(args + ["--out", str(tmp_path / "cut")]) == 130  # Ctrl-C, as the CLI reports it
+    partial = json.loads((tmp_path / "cut" / ev.PARTIAL_NAME).read_text())
+    assert [r["seed"] for r in partial["per_seed"]] == [1000, 1001]
+    assert not (tmp_path / "cut" / "metrics.json").exists()
+
+    calls.clear()
+    monkeypatch.setattr(ev, "student_views", interrupted_after(99))
+    assert main(args + ["--out", str(tmp_path / "cut")]) == 0
+    assert len(calls) == 1 and "resuming with 2 of 3 seeds" in capsys.readouterr().out
+    resumed = json.loads((tmp_path / "cut" / "metrics.json").read_text())
+    assert resumed["figures"] == whole["figures"] and resumed["per_seed"] == whole["per_seed"]
+    assert resumed["resumed_seeds"] == [1000, 1001] and not (tmp_path / "cut" / ev.PARTIAL_NAME).exists()
+
+    # another resolution's rows, and a file that does not parse, are computed afresh
+    for content in (json.dumps(dict(partial, resolution=80)), "{not json"):
+        (tmp_path / "cut" / ev.PARTIAL_NAME).write_text(content)
+        calls.clear()
+        assert main(args + ["--out", str(tmp_path / "cut")]) == 0
+        assert len(calls) == 3
+        assert json.loads((tmp_path / "cut" / "metrics.json").read_text())["figures"] == whole["figures"]
+
+
 def test_eval_merges_runs_over_disjoint_seeds_into_the_one_run_figures(tmp_path, capsys):
     """Per-seed rows pool into the figures of one run over all seeds (over pixels and points, not
     a mean of per-seed figures), and ``eval --merge`` of two one-seed reports gives them; seeds in

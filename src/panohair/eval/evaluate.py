@@ -5,7 +5,9 @@ Gabor map and, for the synthetic teacher, its exact surface and orientation fiel
 renders the same view, finds its surface by the first sign change and reads its hair label and
 orientation there. Metrics (eval/metrics.py, one definition): hair IoU, L_proj (pooled), L_tan,
 Angle3D and Chamfer (synthetic only). Teacher outputs are cached on disk per (teacher, seed, view
-set, resolution), so repeated evaluations only pay for the student.
+set, resolution), so repeated evaluations only pay for the student. Every seed's row is saved to
+``metrics.partial.json`` as it is computed, so an interrupted run started again with the same
+arguments goes on from its last finished seed.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import json
 import shutil
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict
 from pathlib import Path
 
@@ -164,13 +166,21 @@ def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int
 
 
 def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: int,
-             cache: Path | None = None) -> tuple[EvalFigures, list[dict]]:
+             cache: Path | None = None, done: Mapping[int, dict] | None = None,
+             on_row: Callable[[list[dict]], None] | None = None) -> tuple[EvalFigures, list[dict]]:
     """The standard metrics over ``seeds`` × ``views``; also per-seed rows, which carry the sums
     and counts the pooled figures are made of (:func:`pooled_figures`), so that runs over
-    disjoint seeds merge into the figures one run over all of them gives."""
+    disjoint seeds merge into the figures one run over all of them gives.
+
+    ``done`` maps seeds to rows an earlier, interrupted run of the same evaluation computed; they
+    are taken as they are. ``on_row(rows)`` is called after every newly computed row."""
     synthetic = hasattr(teacher, "heads")
+    done = done or {}
     rows = []
     for seed in track(seeds, "evaluating"):
+        if seed in done:
+            rows.append(done[seed])
+            continue
         cams = standard_views(seed, views)
         tv = _teacher_views(teacher, seed, cams, resolution, cache)
         z = latent_from_seed(seed)
@@ -194,6 +204,8 @@ def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: 
             row.update({"angle_sum": float(deg[ok3].sum()), "angle_count": int(ok3.sum()),
                         "chamfer": chamfer(sv["points"][sv["hit"]], tv["surface"])["chamfer"]})
         rows.append(row)
+        if on_row is not None:
+            on_row(rows)
     return pooled_figures(rows), rows
 
 
@@ -354,13 +366,42 @@ def run(cfg: EvalConfig) -> dict:
 
     teacher = SyntheticTeacher(device=device)
     out, cache = ensure_dir(cfg.out), ensure_dir(cache_root / "eval")
+    identity = {"checkpoint": str(cfg.checkpoint), "checkpoint_step": meta.get("step"),
+                "checkpoint_sha256": checkpoint_sha256(cfg.checkpoint), "views": cfg.views,
+                "resolution": cfg.resolution, "version": __version__}
+    partial = out / PARTIAL_NAME
+    done = resumable_rows(partial, identity, seeds)
+    if done:
+        print(f"eval: resuming with {len(done)} of {len(seeds)} seeds from {partial}")
     t0 = time.perf_counter()
-    figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache)
+    figures, rows = evaluate(model, teacher, seeds, cfg.views, cfg.resolution, cache, done=done,
+                             on_row=lambda rows: write_text(partial, json.dumps({**identity, "per_seed": rows})))
     report = {"command": "eval", "config": {k: str(v) for k, v in asdict(cfg).items()},
-              "checkpoint_step": meta.get("step"), "checkpoint_sha256": checkpoint_sha256(cfg.checkpoint),
-              "figures": figures.to_dict(),
-              "seconds": round(time.perf_counter() - t0, 2), "per_seed": rows}
-    return _write_report(out, report, figures)
+              "checkpoint_step": meta.get("step"), "checkpoint_sha256": identity["checkpoint_sha256"],
+              "figures": figures.to_dict(), "seconds": round(time.perf_counter() - t0, 2),
+              "resumed_seeds": sorted(done), "per_seed": rows}
+    report = _write_report(out, report, figures)
+    partial.unlink(missing_ok=True)
+    return report
+
+
+PARTIAL_NAME = "metrics.partial.json"
+
+
+def resumable_rows(path: Path, identity: dict, seeds: list[int]) -> dict[int, dict]:
+    """The rows of ``seeds`` in an interrupted run's ``metrics.partial.json`` at ``path`` (eval
+    rewrites it after every seed), when that run evaluated the same checkpoint (path, step and
+    sha256), views, resolution and panohair version; an empty dict otherwise, or for a file that
+    does not parse (it is overwritten by this run's first row)."""
+    if not path.is_file():
+        return {}
+    try:
+        saved = json.loads(path.read_text())
+        same = all(saved.get(k) == v for k, v in identity.items())
+        rows = {int(r["seed"]): r for r in saved["per_seed"] if all(k in r for k in ("seed", *ROW_SUMS))}
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError, AttributeError):
+        return {}
+    return {s: rows[s] for s in seeds if s in rows} if same else {}
 
 
 def _write_report(out: Path, report: dict, figures: EvalFigures) -> dict:
