@@ -1,0 +1,82 @@
+"""Two students' ``panohair eval`` reports, seed by seed: the pooled figures of each over the seeds
+both evaluated, on how many of those seeds B is better than A per metric, and the per-seed target
+counts the README quotes (IoU ≥ 0.90, L_tan ≤ 0.10, Angle3D ≤ 15°, Chamfer ≤ 0.005).
+
+    .venv/bin/python benchmarks/compare_evals.py --a docs/eval/tenth/seeds_*.json \\
+        --b docs/eval/eleventh/seeds_*.json
+
+Each side takes any number of metrics.json files over disjoint seeds (shards, as ``eval --merge``
+takes them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from panohair.eval.evaluate import pooled_figures
+
+# metric: (the per-seed value of a row, True when lower is better)
+PER_SEED = {
+    "iou": (lambda r: r["iou"], False),
+    "l_proj": (lambda r: r["proj_sum"] / max(r["proj_count"], 1), True),
+    "l_tan": (lambda r: r["tan_sum"] / max(r["tan_count"], 1), True),
+    "angle3d": (lambda r: r["angle_sum"] / max(r["angle_count"], 1), True),
+    "chamfer": (lambda r: r["chamfer"], True),
+}
+TARGETS = {"iou": (0.90, False), "l_tan": (0.10, True), "angle3d": (15.0, True), "chamfer": (0.005, True)}
+
+
+def rows_of(paths: list[str]) -> dict[int, dict]:
+    rows: dict[int, dict] = {}
+    for p in paths:
+        for r in json.loads(Path(p).read_text())["per_seed"]:
+            if r["seed"] in rows:
+                sys.exit(f"compare_evals: seed {r['seed']} appears twice (in {p})")
+            rows[r["seed"]] = r
+    return rows
+
+
+def summary(rows: list[dict]) -> dict:
+    figures = pooled_figures(rows).to_dict()
+    out = {"figures": figures}
+    for key, (threshold, lower) in TARGETS.items():
+        values = np.array([PER_SEED[key][0](r) for r in rows])
+        out[f"{key}_target_seeds"] = int((values <= threshold).sum() if lower else (values >= threshold).sum())
+    out["angle3d_median"] = float(np.median([PER_SEED["angle3d"][0](r) for r in rows]))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--a", nargs="+", required=True, help="metrics.json files of student A")
+    ap.add_argument("--b", nargs="+", required=True, help="metrics.json files of student B")
+    args = ap.parse_args()
+    a, b = rows_of(args.a), rows_of(args.b)
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        sys.exit("compare_evals: the two sides share no seed")
+    ra, rb = [a[s] for s in seeds], [b[s] for s in seeds]
+    sa, sb = summary(ra), summary(rb)
+    wins = {}
+    for key, (value, lower) in PER_SEED.items():
+        va, vb = np.array([value(r) for r in ra]), np.array([value(r) for r in rb])
+        wins[key] = int((vb < va).sum() if lower else (vb > va).sum())
+    print(f"{len(seeds)} seeds ({seeds[0]}–{seeds[-1]})")
+    print(f"{'':10s} {'IoU':>7s} {'L_proj':>7s} {'L_tan':>7s} {'Angle3D':>8s} {'Chamfer':>8s}")
+    for name, s in (("A", sa), ("B", sb)):
+        f = s["figures"]
+        print(f"{name:10s} {f['iou']:7.3f} {f['l_proj']:7.3f} {f['l_tan']:7.3f} {f['angle3d']:7.1f}° {f['chamfer']:8.4f}")
+    print(f"{'B better':10s} " + " ".join(f"{wins[k]:>{w}d}" for k, w in zip(PER_SEED, (7, 7, 7, 8, 8))))
+    for name, s in (("A", sa), ("B", sb)):
+        print(f"{name}: per seed IoU ≥ 0.90 on {s['iou_target_seeds']}, L_tan ≤ 0.10 on {s['l_tan_target_seeds']}, "
+              f"Angle3D ≤ 15° on {s['angle3d_target_seeds']} (median {s['angle3d_median']:.1f}°), "
+              f"Chamfer ≤ 0.005 on {s['chamfer_target_seeds']} of {len(seeds)}")
+
+
+if __name__ == "__main__":
+    main()
