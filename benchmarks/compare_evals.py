@@ -20,14 +20,8 @@ import numpy as np
 
 from panohair.eval.evaluate import pooled_figures
 
-# metric: (the per-seed value of a row, True when lower is better)
-PER_SEED = {
-    "iou": (lambda r: r["iou"], False),
-    "l_proj": (lambda r: r["proj_sum"] / max(r["proj_count"], 1), True),
-    "l_tan": (lambda r: r["tan_sum"] / max(r["tan_count"], 1), True),
-    "angle3d": (lambda r: r["angle_sum"] / max(r["angle_count"], 1), True),
-    "chamfer": (lambda r: r["chamfer"], True),
-}
+# metric: True when lower is better
+LOWER_IS_BETTER = {"iou": False, "l_proj": True, "l_tan": True, "angle3d": True, "chamfer": True}
 TARGETS = {"iou": (0.90, False), "l_tan": (0.10, True), "angle3d": (15.0, True), "chamfer": (0.005, True)}
 
 
@@ -41,13 +35,17 @@ def rows_of(paths: list[str]) -> dict[int, dict]:
     return rows
 
 
+def per_seed(rows: list[dict], key: str) -> np.ndarray:
+    """One figure of each seed: its row pooled alone (eval's own definition of every metric)."""
+    return np.array([pooled_figures([r]).to_dict()[key] for r in rows])
+
+
 def summary(rows: list[dict]) -> dict:
-    figures = pooled_figures(rows).to_dict()
-    out = {"figures": figures}
+    out = {"figures": pooled_figures(rows).to_dict()}
     for key, (threshold, lower) in TARGETS.items():
-        values = np.array([PER_SEED[key][0](r) for r in rows])
+        values = per_seed(rows, key)
         out[f"{key}_target_seeds"] = int((values <= threshold).sum() if lower else (values >= threshold).sum())
-    out["angle3d_median"] = float(np.median([PER_SEED["angle3d"][0](r) for r in rows]))
+    out["angle3d_median"] = float(np.median(per_seed(rows, "angle3d")))
     return out
 
 
@@ -63,15 +61,15 @@ def main() -> None:
     ra, rb = [a[s] for s in seeds], [b[s] for s in seeds]
     sa, sb = summary(ra), summary(rb)
     wins = {}
-    for key, (value, lower) in PER_SEED.items():
-        va, vb = np.array([value(r) for r in ra]), np.array([value(r) for r in rb])
+    for key, lower in LOWER_IS_BETTER.items():
+        va, vb = per_seed(ra, key), per_seed(rb, key)
         wins[key] = int((vb < va).sum() if lower else (vb > va).sum())
     print(f"{len(seeds)} seeds ({seeds[0]}–{seeds[-1]})")
     print(f"{'':10s} {'IoU':>7s} {'L_proj':>7s} {'L_tan':>7s} {'Angle3D':>8s} {'Chamfer':>8s}")
     for name, s in (("A", sa), ("B", sb)):
         f = s["figures"]
         print(f"{name:10s} {f['iou']:7.3f} {f['l_proj']:7.3f} {f['l_tan']:7.3f} {f['angle3d']:7.1f}° {f['chamfer']:8.4f}")
-    print(f"{'B better':10s} " + " ".join(f"{wins[k]:>{w}d}" for k, w in zip(PER_SEED, (7, 7, 7, 8, 8))))
+    print(f"{'B better':10s} " + " ".join(f"{wins[k]:>{w}d}" for k, w in zip(LOWER_IS_BETTER, (7, 7, 7, 8, 8))))
     for name, s in (("A", sa), ("B", sb)):
         print(f"{name}: per seed IoU ≥ 0.90 on {s['iou_target_seeds']}, L_tan ≤ 0.10 on {s['l_tan_target_seeds']}, "
               f"Angle3D ≤ 15° on {s['angle3d_target_seeds']} (median {s['angle3d_median']:.1f}°), "

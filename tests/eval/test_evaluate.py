@@ -20,12 +20,23 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
-    cfg = TrainConfig(out=tmp_path / "run", steps=2, student_resolution=16, teacher_resolution=64,
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A two-step student checkpoint (trained once for the module) and its folder."""
+    run = tmp_path_factory.mktemp("tiny") / "run"
+    cfg = TrainConfig(out=run, steps=2, student_resolution=16, teacher_resolution=64,
                       coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2, warmup_steps=0)
     Trainer(cfg, teacher=SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))).run()
-    args = ["eval", "--checkpoint", str(tmp_path / "run" / "checkpoint.safetensors"), "--seeds", "1000",
-            "--views", "2", "--resolution", "64", "--cache", str(tmp_path / "cache")]
+    return run
+
+
+def eval_args(run, seeds: str, cache) -> list[str]:
+    return ["eval", "--checkpoint", str(run / "checkpoint.safetensors"), "--seeds", seeds,
+            "--views", "2", "--resolution", "64", "--cache", str(cache)]
+
+
+def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path, tiny_checkpoint):
+    args = eval_args(tiny_checkpoint, "1000", tmp_path / "cache")
     assert main(args + ["--out", str(tmp_path / "a")]) == 0
     assert main(args + ["--out", str(tmp_path / "b")]) == 0  # second run reads the teacher cache
     a = json.loads((tmp_path / "a" / "metrics.json").read_text())["figures"]
@@ -33,21 +44,17 @@ def test_eval_reproduces_its_numbers_for_a_fixed_checkpoint(tmp_path):
     assert a == b
     assert 0.0 <= a["iou"] <= 1.0 and a["chamfer"] > 0
     assert (tmp_path / "a" / "metrics.md").read_text().startswith("| Model")
-    sidecar = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
+    sidecar = json.loads((tiny_checkpoint / "checkpoint.json").read_text())
     assert json.loads((tmp_path / "a" / "metrics.json").read_text())["checkpoint_sha256"] == sidecar["sha256"]
 
 
-def test_an_interrupted_eval_goes_on_from_its_last_finished_seed(tmp_path, monkeypatch, capsys):
+def test_an_interrupted_eval_goes_on_from_its_last_finished_seed(tmp_path, tiny_checkpoint, monkeypatch, capsys):
     """Rows are saved after every seed; a rerun with the same arguments computes only the seeds
     still missing and reports the figures of one uninterrupted run. A partial file from another
     resolution, or one that does not parse, is not reused."""
     import panohair.eval.evaluate as ev
 
-    cfg = TrainConfig(out=tmp_path / "run", steps=2, student_resolution=16, teacher_resolution=64,
-                      coarse_samples=16, fine_samples=8, hidden=32, checkpoint_every=2, warmup_steps=0)
-    Trainer(cfg, teacher=SyntheticTeacher(SyntheticTeacherConfig(grid_resolution=64, encode_resolution=32))).run()
-    args = ["eval", "--checkpoint", str(tmp_path / "run" / "checkpoint.safetensors"), "--seeds", "1000-1002",
-            "--views", "2", "--resolution", "64", "--cache", str(tmp_path / "cache")]
+    args = eval_args(tiny_checkpoint, "1000-1002", tmp_path / "cache")
     assert main(args + ["--out", str(tmp_path / "whole")]) == 0
     whole = json.loads((tmp_path / "whole" / "metrics.json").read_text())
     assert whole["resumed_seeds"] == [] and not (tmp_path / "whole" / ev.PARTIAL_NAME).exists()
