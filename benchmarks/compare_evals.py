@@ -28,7 +28,11 @@ TARGETS = {"iou": (0.90, False), "l_tan": (0.10, True), "angle3d": (15.0, True),
 def rows_of(paths: list[str]) -> dict[int, dict]:
     rows: dict[int, dict] = {}
     for p in paths:
-        for r in json.loads(Path(p).read_text())["per_seed"]:
+        try:
+            per_seed_rows = json.loads(Path(p).read_text())["per_seed"]
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as exc:
+            sys.exit(f"compare_evals: {p} is not a readable eval metrics.json ({exc.__class__.__name__})")
+        for r in per_seed_rows:
             if r["seed"] in rows:
                 sys.exit(f"compare_evals: seed {r['seed']} appears twice (in {p})")
             rows[r["seed"]] = r
