@@ -152,6 +152,9 @@ class TrainConfig:
     sdf_experts: int = 0
     """0: the SDF read off the geometry trunk by one Linear (PanoHead's decoder shape, every shipped
     student); K > 0: a gated mixture of K linear readouts of the features (student/model.py)."""
+    tangent_orientation: bool = False
+    """Project the orientations onto the tangent plane of the student's SDF (L_tan's limit λ4 → ∞,
+    exact; student/model.py). Off: the paper's free orientation head."""
     device: str = "cpu"
     """Torch device (cuda under torchrun picks cuda:LOCAL_RANK)."""
 

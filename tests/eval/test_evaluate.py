@@ -219,3 +219,27 @@ def test_first_entry_samples_pick_the_bracket_of_every_sample():
     assert torch.equal(a.hit, b.hit) and torch.equal(a.points, b.points)
     entered = ((full[..., :-1] > 0) & (full[..., 1:] <= 0)).any(-1)
     assert torch.equal(early[~entered], full[~entered])  # rays that never enter: every sample
+
+
+def test_student_views_of_a_tangent_plane_student_have_tangent_orientations():
+    """What eval scores as L_tan: a tangent-plane student's orientations are ⟂ the normal it
+    returns at every hit (0 by construction); the same weights without the flag are not."""
+    import torch
+
+    from panohair.eval.evaluate import student_views
+    from panohair.geometry.cameras import standard_views
+    from panohair.student.model import Student, StudentConfig
+
+    torch.manual_seed(0)
+    free = Student(StudentConfig(hidden=16))
+    tangent = Student(StudentConfig(hidden=16, tangent_orientation=True))
+    tangent.load_state_dict(free.state_dict())
+    trigrid, cams = torch.randn(1, 3, 32, 3, 16, 16), standard_views(1000, 1)
+    cos = {}
+    for name, model in (("free", free), ("tangent", tangent)):
+        sv = student_views(model, trigrid, cams, 24)
+        hit = sv["hit"]
+        assert hit.sum() > 50
+        n = torch.nn.functional.normalize(sv["normal"][hit], dim=-1)
+        cos[name] = (sv["orientation"][hit] * n).sum(-1).abs()
+    assert cos["tangent"].max() < 1e-5 and cos["free"].mean() > 0.1

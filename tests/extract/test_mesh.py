@@ -18,6 +18,7 @@ from panohair.extract.mesh import (
     signed_volume,
     submesh,
     unique_integers,
+    vertex_normals,
 )
 
 R, BOUND = 64, 0.5
@@ -212,3 +213,13 @@ def test_marching_cubes_repairs_the_non_manifold_edge_of_two_ambiguous_cubes():
         assert is_watertight(faces) == close
         # The repair mirrors one sample across the level: the surface stays inside the block.
         assert len(faces) > 0 and (verts >= -1).all() and (verts <= np.array(block.shape)).all()
+
+
+def test_vertex_normals_of_a_sphere_point_outward_along_the_radius(sphere):
+    v, f = sphere
+    n = vertex_normals(v, f)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+    radial = v / np.linalg.norm(v, axis=1, keepdims=True)
+    assert np.degrees(np.arccos(np.clip((n * radial).sum(1), -1, 1))).max() < 3.0
+    # reversed winding: inward normals
+    np.testing.assert_allclose(vertex_normals(v, f[:, ::-1]), -n, atol=1e-6)

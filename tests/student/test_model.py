@@ -221,3 +221,44 @@ def test_mixture_readout_config_round_trip_and_bad_count():
     # A checkpoint of the plain readout does not load into the mixture (different tensors).
     with pytest.raises(RuntimeError):
         clone.load_state_dict(Student(StudentConfig(feature_dim=8, hidden=16)).state_dict())
+
+
+def test_tangent_orientation_lies_in_the_sdf_tangent_plane():
+    """With tangent_orientation every output orientation is ⟂ ∇s (L_tan exactly 0); a given normal
+    is used as it is; without the flag the head's vector is returned unchanged."""
+    torch.manual_seed(0)
+    free = Student(StudentConfig(hidden=32))
+    with torch.no_grad():  # a non-sphere SDF, so that ∇s varies with the features
+        free.head_sdf.weight.normal_(0, 0.5)
+    tangent = Student(StudentConfig(hidden=32, tangent_orientation=True))
+    tangent.load_state_dict(free.state_dict())
+    tg, x = _trigrid(scale=3.0), _points(lo=-0.4, hi=0.4)
+    _, grad = free.sdf_and_normal(tg, x)
+    n = torch.nn.functional.normalize(grad, dim=-1)
+    raw = free(tg, x).orientation
+    for o in (tangent(tg, x).orientation, tangent.hair_and_orientation(tg, x)[1]):
+        assert (o * n).sum(-1).abs().max() < 1e-5
+        torch.testing.assert_close(o.norm(dim=-1), torch.ones(2, 500), atol=1e-5, rtol=0)
+        expected = torch.nn.functional.normalize(raw - (raw * n).sum(-1, keepdim=True) * n, dim=-1)
+        torch.testing.assert_close(o, expected, atol=1e-5, rtol=0)
+    assert (raw * n).sum(-1).abs().mean() > 0.1  # the free head is not tangent (the test can fail)
+    # a normal given by the caller (any length) replaces ∇s
+    axis = torch.tensor([0.0, 0.0, 2.0]).expand(2, 500, 3)
+    _, o = tangent.hair_and_orientation(tg, x, normal=axis)
+    assert o[..., 2].abs().max() < 1e-6
+    torch.testing.assert_close(free.hair_and_orientation(tg, x, normal=axis)[1], raw)
+    with pytest.raises(ValueError, match="normal must be"):
+        tangent.hair_and_orientation(tg, x, normal=axis[:, :10])
+    # the orientation losses reach the attribute trunk through the projection, not the geometry
+    tangent.zero_grad()
+    tangent.hair_and_orientation(tg, x)[1][..., 0].sum().backward()
+    assert tangent.head_orient.weight.grad.abs().sum() > 0
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in tangent.sdf_parameters())
+
+
+def test_tangent_orientation_config_round_trip_and_old_checkpoints():
+    cfg = StudentConfig(tangent_orientation=True)
+    assert StudentConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    old = StudentConfig().to_dict()
+    del old["tangent_orientation"]  # a checkpoint written before the option existed
+    assert StudentConfig.from_dict(old).tangent_orientation is False

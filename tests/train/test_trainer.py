@@ -73,6 +73,7 @@ def test_export_student_keeps_the_weights_and_drops_the_optimiser(tmp_path):
 
 
 def test_init_starts_a_fresh_run_from_an_exported_students_weights(tmp_path):
+    from panohair.io.checkpoints import load_checkpoint
     from panohair.train.trainer import export_student
 
     Trainer(small(tmp_path / "run", steps=2), teacher=SyntheticTeacher(SMALL_TEACHER)).run()
@@ -87,6 +88,16 @@ def test_init_starts_a_fresh_run_from_an_exported_students_weights(tmp_path):
     assert again.step == 4  # --resume wins over --init
     with pytest.raises(InputError, match="student configuration differs"):
         Trainer(small(tmp_path / "other", init=student, hidden=16), teacher=SyntheticTeacher(SMALL_TEACHER))
+    # --tangent-orientation changes no weights: a fine-tune may switch it on, a resumed run may not
+    tangent = Trainer(small(tmp_path / "tangent", init=student, tangent_orientation=True, attributes_only=True),
+                      teacher=SyntheticTeacher(SMALL_TEACHER))
+    assert tangent.model.config.tangent_orientation
+    row = tangent.train_step(batch_step=0)
+    assert row["raw/tangential"] < 1e-6 and row["raw/projection"] > 0  # L_tan is 0 by construction
+    tangent.save()
+    assert load_checkpoint(tmp_path / "tangent" / "checkpoint")[1]["student"]["tangent_orientation"] is True
+    with pytest.raises(InputError, match="--tangent-orientation"):
+        Trainer(small(tmp_path / "tangent", resume=True, attributes_only=True), teacher=SyntheticTeacher(SMALL_TEACHER))
 
 
 def test_warmup_steps_train_the_geometry_alone_and_resume_across_the_boundary(tmp_path):

@@ -159,10 +159,9 @@ def student_views(model: Student, trigrid: Tensor, cams: Tensor, resolution: int
         hits.append(surf.hit)
         points.append(surf.points)
     hit, pts = torch.cat(hits, 1), torch.cat(points, 1)
-    pred = model(tg, pts)
     _, grad = model.sdf_and_normal(tg, pts)
-    return {"hit": hit, "points": pts, "hair_prob": pred.hair_prob, "orientation": pred.orientation,
-            "normal": grad}
+    hair_prob, orientation = model.hair_and_orientation(tg, pts, normal=grad)
+    return {"hit": hit, "points": pts, "hair_prob": hair_prob, "orientation": orientation, "normal": grad}
 
 
 def evaluate(model: Student, teacher, seeds: list[int], views: int, resolution: int,

@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from panohair.extract.grid import BoxGrid, GridSpec, SDFFn, dense_sdf_grid, sparse_sdf_box
-from panohair.extract.mesh import marching_cubes, marching_cubes_box
+from panohair.extract.mesh import marching_cubes, marching_cubes_box, vertex_normals
 from panohair.student.model import Student
 
 __all__ = ["HeadMesh", "extract_head", "network_chunk", "student_sdf_fn", "vertex_attributes"]
@@ -65,14 +65,20 @@ def network_chunk(device: torch.device) -> int:
 
 @torch.no_grad()
 def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
-                      chunk: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      chunk: int | None = None, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Hair probability (V,) and unit orientation (V, 3) at world vertices (V, 3), chunked
-    (default :func:`network_chunk`)."""
+    (default :func:`network_chunk`). normals (V, 3): the surface's normals there, for a student
+    whose orientations lie in the tangent plane (else it computes ∇s itself, at twice the cost of
+    the SDF grid)."""
     dev = trigrid.device
     chunk = network_chunk(dev) if chunk is None else chunk
     hair, orient = [], []
-    for part in torch.from_numpy(np.ascontiguousarray(vertices, np.float32)).split(chunk):
-        prob, direction = model.hair_and_orientation(trigrid, part.to(dev)[None])
+    points = torch.from_numpy(np.ascontiguousarray(vertices, np.float32)).split(chunk)
+    tangent = (torch.from_numpy(np.ascontiguousarray(normals, np.float32)).split(chunk) if normals is not None
+               else [None] * len(points))
+    for part, n in zip(points, tangent):
+        prob, direction = model.hair_and_orientation(trigrid, part.to(dev)[None],
+                                                     normal=None if n is None else n.to(dev)[None])
         hair.append(prob[0].cpu())
         orient.append(direction[0].cpu())
     if not hair:
@@ -120,7 +126,9 @@ def extract_head(model: Student, trigrid: Tensor, spec: GridSpec | None = None, 
     t1 = time.perf_counter()
     verts, faces = _marching_cubes_cropped(grid)
     t2 = time.perf_counter()
-    hair, orient = vertex_attributes(model, trigrid, verts)
+    # a tangent-plane student reads the mesh's own normals (the same surface, no autograd pass)
+    normals = vertex_normals(verts, faces) if model.config.tangent_orientation else None
+    hair, orient = vertex_attributes(model, trigrid, verts, normals=normals)
     t3 = time.perf_counter()
     stats = {"grid_evaluations": int(gstats["evaluations"]),
              "grid_repair_evaluations": int(gstats["repair"]["evaluations"]),

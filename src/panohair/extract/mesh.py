@@ -307,10 +307,10 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) float32 unit vertex normals, area-weighted over the faces around each vertex."""
-    fn = face_cross(vertices, faces)
-    vn = np.zeros((len(vertices), 3), np.float64)
-    for k in range(3):
-        np.add.at(vn, np.asarray(faces, np.int64)[:, k], fn)
+    fn = face_cross(vertices, faces).astype(np.float64)
+    idx = np.asarray(faces, np.int64).reshape(-1)
+    # bincount, not np.add.at: a 512³ head's 3 M corners in a tenth of the time
+    vn = np.stack([np.bincount(idx, np.repeat(fn[:, c], 3), minlength=len(vertices)) for c in range(3)], 1)
     return (vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
 

@@ -10,6 +10,7 @@ Architecture (two decoders of PanoHead's OSGDecoder shape, reference/panohead.md
     c = sigmoid(head_rgb(h_g))                        (N, M, 3)   colour in [0, 1]
     ℓ = head_hair(h_a)                                (N, M)      hair logit (p = sigmoid(ℓ))
     o = normalise(head_orient(h_a))                   (N, M, 3)   unit 3D hair orientation
+        (with ``tangent_orientation``: o − (o·n̂)n̂, normalised, n̂ = ∇s/|∇s| held fixed)
 
 Why two trunks: with one shared trunk, the label and orientation losses (weights 10, read at
 surface points that are held fixed) dominate its gradients — measured on a training step, the
@@ -35,6 +36,19 @@ shipped student decodes it (``benchmarks/surface_error.py --feature-rule``), bec
 smooth MLP learns slowly to *select* among feature channels. Measured from scratch with the
 warm-up terms alone (README, Known limits): the mixture's surface is closer after the same steps.
 The readouts start at zero, so the SDF still starts exactly as the sphere.
+
+The tangent plane (``tangent_orientation``; off by default, as in the paper's model). The paper
+asks the orientations to lie in the surface's tangent plane through L_tan, a loss of weight
+λ4 = 10; the separate attribute trunk does not see the SDF's gradient, and it stays out of the plane
+(the shipped eleventh: L_tan 0.135, while the TRUE orientations against its normals give 0.100;
+λ4 = 30 moved it by 0.004). With the flag the head's vector is projected onto the tangent plane of
+the student's own SDF — the limit λ4 → ∞, exact — so L_tan is 0 by construction and the loss term
+has no gradient; the normal is detached, so the orientation losses still cannot move the
+geometry. Measured (README, Known limits): on curly hair, where the Gabor targets are sparse and
+the head wanders out of the plane, Angle3D falls by up to 5°; on straight hair, already within
+5–10°, the student's normal error (about 10° on hair) costs up to 1°. Callers that hold the
+normal already pass it (``normal=``: the trainer's and the eval's ∇s, an extracted mesh's vertex
+normals); otherwise ∇s is computed by autograd.
 
 Orientation semantics are sign-free: o and −o are the same line (DESIGN.md). The raw 3-vector is
 normalised (with a tiny floor so that a zero vector gives a finite result); every loss that uses o
@@ -88,6 +102,7 @@ class StudentConfig:
     box_warp: float = 1.0
     feature_scale: float = 1.0
     sdf_experts: int = 0
+    tangent_orientation: bool = False
 
     def __post_init__(self) -> None:
         self.sphere_centre = tuple(float(v) for v in self.sphere_centre)
@@ -237,13 +252,26 @@ class Student(nn.Module):
         heads = [self.head_sdf] if self.config.sdf_experts == 0 else [self.sdf_gate, self.sdf_readouts]
         return [p for m in (self.mlp, *heads) for p in m.parameters()]
 
+    def _in_tangent_plane(self, orientation: Tensor, trigrid: Tensor, points: Tensor,
+                          normal: Tensor | None) -> Tensor:
+        """The orientations (N, M, 3), projected onto the tangent plane when the config says so
+        (module docstring): normal (N, M, 3), any length, or None for ∇s by autograd; held fixed."""
+        if not self.config.tangent_orientation:
+            return orientation
+        if normal is None:
+            _, normal = self.sdf_and_normal(trigrid, points)
+        if normal.shape != orientation.shape:
+            raise ValueError(f"normal must be {tuple(orientation.shape)}, got {tuple(normal.shape)}")
+        n = F.normalize(normal.detach().to(orientation), dim=-1, eps=1e-12)
+        return F.normalize(orientation - (orientation * n).sum(-1, keepdim=True) * n, dim=-1, eps=1e-12)
+
     def forward(self, trigrid: Tensor, points: Tensor) -> StudentOutput:
         """All outputs at world points.
 
         trigrid: (N, 3, C, D, H, W) teacher features; points: (N, M, 3) world coordinates.
         Returns :class:`StudentOutput` (sdf (N, M), rgb (N, M, 3), hair_logit (N, M),
         orientation (N, M, 3) unit). Differentiable w.r.t. the tri-grid, the points and the
-        parameters.
+        parameters (the orientation's tangent plane, when used, is held fixed).
         """
         f = self._features(trigrid, points)
         h = self.mlp(f)
@@ -252,7 +280,7 @@ class Student(nn.Module):
             sdf=self._sdf_readout(f, h, points),
             rgb=torch.sigmoid(self.head_rgb(h)),
             hair_logit=hair_logit,
-            orientation=orientation,
+            orientation=self._in_tangent_plane(orientation, trigrid, points, None),
         )
 
     def sdf(self, trigrid: Tensor, points: Tensor) -> Tensor:
@@ -260,11 +288,13 @@ class Student(nn.Module):
         f = self._features(trigrid, points)
         return self._sdf_readout(f, self.mlp(f), points)
 
-    def hair_and_orientation(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
+    def hair_and_orientation(self, trigrid: Tensor, points: Tensor,
+                             normal: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Hair probability (N, M) and unit orientation (N, M, 3) at points (N, M, 3): only the
-        attribute trunk runs (what the labels on an extracted mesh need)."""
+        attribute trunk runs (what the labels on an extracted mesh need), and with
+        ``tangent_orientation`` the geometry too unless ``normal`` (N, M, 3) is given."""
         logit, orientation = self._attributes(self._features(trigrid, points))
-        return torch.sigmoid(logit), orientation
+        return torch.sigmoid(logit), self._in_tangent_plane(orientation, trigrid, points, normal)
 
     def sdf_and_rgb(self, trigrid: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
         """SDF (N, M) and colour (N, M, 3): the geometry trunk only (what rendering needs)."""

@@ -170,12 +170,13 @@ def near_surface_points(teacher, z: Tensor, points: Tensor, inside: Tensor, coun
     return surface + noise * found[:, None, None]
 
 
-def _require_same_student(path: Path, saved: dict, mine: dict) -> None:
+def _require_same_student(path: Path, saved: dict, mine: dict, free: tuple[str, ...] = ()) -> None:
     """InputError naming each student setting where the checkpoint at ``path`` differs from this
     run's, as the option that sets it (a resumed or initialised run takes the student's shape from
-    its options, not from the checkpoint, so the message says what to pass)."""
+    its options, not from the checkpoint, so the message says what to pass); settings in ``free``
+    may differ."""
     options = {f.name for f in fields(TrainConfig)}  # the student settings a train option sets
-    diff = [k for k in mine if saved.get(k) != mine[k]]
+    diff = [k for k in mine if k not in free and saved.get(k) != mine[k]]
     if diff:
         said = ", ".join(f"{'--' + k.replace('_', '-') if k in options else 'student ' + k} {saved.get(k)} "
                          f"(this run {mine[k]})" for k in diff)
@@ -320,7 +321,7 @@ def distillation_terms(model: Student, teacher, z: Tensor, trigrid: Tensor, came
     # geometry: it learns from the density, image and eikonal terms.
     x_s = (origins + t_hit[..., None] * dirs).detach()
     _, grad_s = model.sdf_and_normal(trigrid, x_s, create_graph=geometry)
-    hair_at_s, orientation = model.hair_and_orientation(trigrid, x_s)  # the attribute trunk only
+    hair_at_s, orientation = model.hair_and_orientation(trigrid, x_s, normal=grad_s)  # the attribute trunk only
     hair_prob = torch.where(hit, hair_at_s, torch.zeros_like(hair_at_s))
     hair_target = targets["hair"][first].reshape(n_lat, -1)
 
@@ -414,7 +415,8 @@ class Trainer:
         with torch.random.fork_rng(devices=[]):  # the initial weights depend on the seed only
             torch.manual_seed(cfg.seed)
             self.model = Student(StudentConfig(hidden=cfg.hidden, sdf_experts=cfg.sdf_experts,
-                                               feature_scale=getattr(teacher, "feature_scale", 1.0))).to(self.device)
+                                               feature_scale=getattr(teacher, "feature_scale", 1.0),
+                                               tangent_orientation=cfg.tangent_orientation)).to(self.device)
         if cfg.attributes_only:
             trained = set(map(id, self.model.appearance_parameters()))
             for p in self.model.parameters():
@@ -454,7 +456,8 @@ class Trainer:
         from panohair.eval.evaluate import load_student
 
         source, _ = load_student(path, self.device)
-        _require_same_student(path, source.config_dict(), self.model.config_dict())
+        # the tangent plane changes no weights: a fine-tune may switch it on (or off)
+        _require_same_student(path, source.config_dict(), self.model.config_dict(), free=("tangent_orientation",))
         self.model.load_state_dict(source.state_dict())
 
     def load(self, path: Path) -> None:
