@@ -15,9 +15,9 @@ Per seed, after the extraction (the student's head mesh, labels and the head mod
 - ``T``: the fitted hair thickness against the true one, and the fitted stretch.
 
 All lengths in mm of world units (10⁻³; the strand figures' unit). The last line gives, over
-the seeds, the correlation of ``face`` and of ``scalp`` with the true hair thickness, and their means
-under thin (< 16 mm) and thick (> 30 mm) hair: whether the student's skin, and so the fit, moves
-with the hair.
+the seeds, the correlation of ``face``, ``shell``, ``scalp`` and the fitted thickness's error with
+the true hair thickness, and their means under thin (< 16 mm) and thick (> 30 mm) hair: whether
+the student's surfaces, and so the fit, move with the hair.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ import json
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
 
 def main() -> None:
@@ -41,8 +40,7 @@ def main() -> None:
     from panohair.eval.evaluate import parse_seeds
     from panohair.extract.pipeline import extract_seed, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
-    from panohair.volume.head_fit import SHELL_GAP, fit_to_hair_shell
-    from panohair.volume.scalp import procedural_scalp
+    from panohair.volume.head_fit import fit_to_hair_shell, shell_mask
 
     setup = setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
     rows = []
@@ -50,19 +48,17 @@ def main() -> None:
         heads = SyntheticHeads.from_seed(seed)
         ex, _ = extract_seed(setup, seed)
         v, hair = ex.head.vertices, ex.head.hair >= 0.5
-        _, fit = fit_to_hair_shell(procedural_scalp(), ex.head)
+        _, fit = fit_to_hair_shell(setup.scalp, ex.head)  # again, for its thickness (the extraction keeps the stretch)
         scalp = torch.from_numpy(ex.scalp.vertices[ex.scalp.scalp_vertex_mask]).float()
         with torch.no_grad():
             true = heads.sdf(torch.from_numpy(v).float()[None])[0].numpy()
             under = heads.head_sdf(scalp[None])[0].numpy()
         skin = ~hair & (v[:, 1] > -0.05)
-        centre = procedural_scalp().centre
-        crown = np.flatnonzero(hair & (v[:, 1] > centre[1]))
-        if (~hair).any() and len(crown):
-            crown = crown[cKDTree(v[~hair]).query(v[crown], distance_upper_bound=SHELL_GAP)[0] >= SHELL_GAP]
+        shell = np.zeros(len(v), bool)
+        shell[hair] = shell_mask(v[hair], v[~hair], np.asarray(setup.scalp.centre))
         med = lambda m: round(1000 * float(np.median(true[m])), 2) if np.any(m) else None
         row = {"seed": seed, "face": med(skin & (v[:, 2] > 0.1)), "side": med(skin & (np.abs(v[:, 0]) > 0.12)),
-               "shell": med(crown) if len(crown) else None,
+               "shell": med(shell),
                "scalp": round(1000 * float(np.median(under)), 2),
                "scalp_deeper_than_3mm": round(float((under < -0.003).mean()), 3),
                "T_fit": None if fit is None else round(1000 * fit.thickness, 2),
@@ -70,10 +66,9 @@ def main() -> None:
                "stretch": None if fit is None else [round(float(a), 4) for a in fit.axes]}
         rows.append(row)
         print(json.dumps(row), flush=True)
-    ok = [r for r in rows if r["face"] is not None]
+    ok = [r for r in rows if r["face"] is not None and r["shell"] is not None and r["T_fit"] is not None]
     if len(ok) < 2:
         return
-    ok = [r for r in ok if r["shell"] is not None]
     t, face, shell, scalp, fitted = (np.array([r[k] for r in ok], float) for k in ("T_true", "face", "shell", "scalp", "T_fit"))
     thin, thick = t < 16, t > 30
     mean = lambda x, m: f"{x[m].mean():+.2f}" if m.any() else "n/a"

@@ -68,7 +68,7 @@ def write_previews(ex: Extraction, grown: GrownStrands, teacher, model, out: Pat
     head = ex.head
     with torch.no_grad():
         teacher_imgs = teacher_image(teacher, ex.z, cams, resolution)
-        rgb = model(ex.trigrid, torch.from_numpy(head.vertices)[None].to(ex.trigrid)).rgb[0].cpu().numpy()
+        rgb = model.sdf_and_rgb(ex.trigrid, torch.from_numpy(head.vertices)[None].to(ex.trigrid))[1][0].cpu().numpy()
     hair = head.hair >= 0.5
     mask_col = np.where(hair[:, None], HAIR_COLOUR, np.float32(0.8)).astype(np.float32)
     volume_col = np.tile(HAIR_COLOUR, (len(ex.volume.vertices), 1))

@@ -68,8 +68,7 @@ def vertex_attributes(model: Student, trigrid: Tensor, vertices: np.ndarray,
                       chunk: int | None = None, normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Hair probability (V,) and unit orientation (V, 3) at world vertices (V, 3), chunked
     (default :func:`network_chunk`). normals (V, 3): the surface's normals there, for a student
-    whose orientations lie in the tangent plane (else it computes ∇s itself, at twice the cost of
-    the SDF grid)."""
+    whose orientations lie in the tangent plane (else it computes ∇s itself, by autograd)."""
     dev = trigrid.device
     chunk = network_chunk(dev) if chunk is None else chunk
     hair, orient = [], []

@@ -45,7 +45,7 @@ from panohair.extract.head import HeadMesh
 from panohair.volume.scalp import ScalpModel
 from panohair.volume.under_hair import fit_under_hair
 
-__all__ = ["HEAD_FITS", "SHELL_GAP", "ShellFit", "fit_to_hair_shell", "place_head_model"]
+__all__ = ["HEAD_FITS", "SHELL_GAP", "ShellFit", "fit_to_hair_shell", "place_head_model", "shell_mask"]
 
 HEAD_FITS = ("shell", "universal")
 """How a head model is placed per head: fitted to the hair's shell (this module), or the universal
@@ -74,6 +74,17 @@ def _pick(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     return points[rng.choice(len(points), n, replace=False)] if len(points) > n else points
 
 
+def shell_mask(candidates: np.ndarray, skin: np.ndarray, centre: np.ndarray, gap: float = SHELL_GAP) -> np.ndarray:
+    """(M,) bool: which hair points (M, 3) the fit reads as the crown's shell — above the cranium
+    centre and farther than ``gap`` from every skin point (S, 3)."""
+    above = candidates[:, 1] > centre[1]
+    if len(skin) == 0 or not above.any():
+        return above
+    far = np.zeros(len(candidates), bool)
+    far[above] = cKDTree(skin).query(candidates[above], distance_upper_bound=gap)[0] >= gap
+    return far
+
+
 def fit_to_hair_shell(scalp: ScalpModel, head: HeadMesh, gap: float = SHELL_GAP, min_y: float = -0.05,
                       threshold: float = 0.5, per_kind: int = 3000, seed: int = 0) -> tuple[ScalpModel, ShellFit | None]:
     """The head model stretched about its centre to the head (module docstring), and the fit;
@@ -92,8 +103,7 @@ def fit_to_hair_shell(scalp: ScalpModel, head: HeadMesh, gap: float = SHELL_GAP,
     # the shell's candidates, drawn before the distance query (the query over every hair vertex
     # of a 512³ mesh took most of the fit's time)
     crown = _pick(hair[hair[:, 1] > centre[1]], 4 * per_kind, rng)
-    far = cKDTree(skin).query(crown, distance_upper_bound=gap)[0] >= gap
-    shell_pts = _pick(crown[far], per_kind, rng)
+    shell_pts = _pick(crown[shell_mask(crown, skin, centre, gap)], per_kind, rng)
     if len(skin_pts) < MIN_POINTS or len(shell_pts) < MIN_POINTS:
         return scalp, None
     pts = np.concatenate([skin_pts, shell_pts])
