@@ -28,6 +28,9 @@ def _rank_main(rank: int, world: int, port: int, out: str) -> None:
         trainer = Trainer(small(Path(out) / "run"), teacher=SyntheticTeacher(SMALL_TEACHER))
         trainer.backward()
         torch.save({n: p.grad for n, p in trainer.model.named_parameters()}, Path(out) / f"grad{rank}.pt")
+        # Tear down together: a rank that destroys its group (or exits, taking rank 0's store with it)
+        # while the other is still in it has aborted gloo ("terminate called without an active exception").
+        dist.barrier()
     finally:
         dist.destroy_process_group()
 
