@@ -10,7 +10,7 @@ import torch.multiprocessing as mp
 from test_trainer import SMALL_TEACHER, small
 
 from panohair.teachers.synthetic.teacher import SyntheticTeacher
-from panohair.train.trainer import Trainer
+from panohair.train.trainer import Trainer, leave_process_group
 
 
 def _free_port() -> int:
@@ -28,11 +28,10 @@ def _rank_main(rank: int, world: int, port: int, out: str) -> None:
         trainer = Trainer(small(Path(out) / "run"), teacher=SyntheticTeacher(SMALL_TEACHER))
         trainer.backward()
         torch.save({n: p.grad for n, p in trainer.model.named_parameters()}, Path(out) / f"grad{rank}.pt")
-        # Tear down together: a rank that destroys its group (or exits, taking rank 0's store with it)
-        # while the other is still in it has aborted gloo ("terminate called without an active exception").
-        dist.barrier()
+        leave_process_group()
     finally:
-        dist.destroy_process_group()
+        if dist.is_initialized():  # a failure above: leave without waiting for the other rank
+            dist.destroy_process_group()
 
 
 def test_two_gloo_processes_average_the_single_process_gradients(tmp_path, monkeypatch):

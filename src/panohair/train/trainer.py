@@ -401,7 +401,8 @@ class Trainer:
         self.cfg = cfg
         self.world = int(os.environ.get("WORLD_SIZE", "1"))
         self.rank = int(os.environ.get("RANK", "0"))
-        if self.world > 1 and not dist.is_initialized():
+        self.owns_process_group = self.world > 1 and not dist.is_initialized()
+        if self.owns_process_group:
             dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
         device = cfg.device
         if device.startswith("cuda") and self.world > 1:
@@ -680,10 +681,22 @@ def export_student(training_checkpoint: Path, out: Path, note: str = "") -> Path
     return save_checkpoint(out, student, info)
 
 
+def leave_process_group() -> None:
+    """Every rank leaves the default process group together. A rank that destroys it, or exits,
+    while another is still in it can abort gloo ("terminate called without an active exception"),
+    and rank 0's exit takes the group's store with it. On the success path only: the barrier waits
+    for every rank."""
+    if dist.is_initialized():
+        dist.barrier()
+        dist.destroy_process_group()
+
+
 def run(cfg: TrainConfig) -> None:
     """``panohair train``."""
     trainer = Trainer(cfg)
     history = trainer.run()
+    if trainer.owns_process_group:
+        leave_process_group()
     if trainer.rank == 0 and history:
         print(json.dumps({"step": trainer.step, "loss": history[-1]["loss"],
                           "checkpoint": str(trainer.out / (CHECKPOINT_NAME + ".safetensors"))}))
