@@ -6,7 +6,8 @@
 For each seed: the synthetic teacher's tri-grid, the student's SDF on the sparse grid, marching
 cubes, labels and orientations at the vertices, the hair surface and the hair volume (the same
 stages as ``panohair extract``, timed per stage, the head model's fit to the hair's shell and its
-shrink under the hair included; ``--head-fit universal`` leaves the universal fit unfitted,
+shrink under the hair included; ``--head-fit`` as in ``panohair extract`` (teacher, the default:
+the fit on the teacher's surface; shell: on the student's; universal: the universal fit unfitted),
 ``--min-thickness`` and ``--shallow-share`` set the shrink). The volume's voxels are
 compared with the true hair volume {hair_sdf < 0} ∖ head on the same voxels (volumetric IoU), and
 the mesh is checked watertight and manifold. ``--truth-fields`` replaces the student by the
@@ -100,6 +101,16 @@ def _diagnostic_scalp(kind: str, heads, head):
     return sc.procedural_scalp((s, t))
 
 
+def _true_surface(heads):
+    """The synthetic teacher's surface (positive inside) for ``--head-fit teacher`` where no
+    latent goes through the pipeline: −SDF, which crosses zero where its density crosses its
+    surface density."""
+    def inside(points: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return -heads.sdf(torch.from_numpy(np.ascontiguousarray(points, np.float32))[None])[0].numpy()
+    return inside
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1099")
@@ -112,7 +123,7 @@ def main() -> None:
                     help="whose hair labels its vertices get")
     ap.add_argument("--scalp", choices=("pipeline", "truth", "skin-fit"), default="pipeline",
                     help="the head model the volume is cut with (truth, skin-fit: diagnostics)")
-    ap.add_argument("--head-fit", choices=("shell", "universal"), default="shell",
+    ap.add_argument("--head-fit", choices=("shell", "teacher", "universal"), default="teacher",
                     help="how the head model is placed per head (HeadOptions.head_fit)")
     ap.add_argument("--min-thickness", type=float, default=None,
                     help="volume.under_hair's min_thickness (world units; default its MIN_HAIR_THICKNESS)")
@@ -179,7 +190,8 @@ def main() -> None:
             else:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
             head = HeadMesh(v, f, lab, np.zeros_like(v), grid, grid_stats)
-            scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args)
+            scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args,
+                                     surface=_true_surface(heads))
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
             pipeline_peak = _peak_gib()
@@ -232,7 +244,7 @@ def main() -> None:
             else f"{args.surface} surface, {args.labels} labels")
     if args.scalp != "pipeline":
         what += f", head model: {args.scalp}"
-    elif args.head_fit != "shell":
+    elif args.head_fit != "teacher":
         what += f", head model: the {args.head_fit} fit"
     print(f"hair volume at {args.resolution}³ ({what}), {len(rows)} seeds: IoU vs true volume mean {ious.mean():.3f} "
           f"(min {ious.min():.3f}, {int((ious >= 0.8).sum())} of {len(rows)} ≥ 0.8); closed (watertight and "

@@ -1,6 +1,7 @@
 """The head model's fit against the synthetic teacher's true skull, and the skin it was fitted to.
 
     .venv/bin/python benchmarks/head_fit.py [--seeds 1000-1019] [--resolution 512] [--checkpoint C]
+        [--head-fit teacher|shell]
 
 Per seed, after the extraction (the student's head mesh, labels and the head model placed as
 ``panohair extract`` places it: volume/head_fit.py, then volume/under_hair.py):
@@ -13,6 +14,10 @@ Per seed, after the extraction (the student's head mesh, labels and the head mod
 - ``scalp``: the true head SDF at the placed model's scalp vertices, median, and the share deeper
   than 3 mm inside the true skull (what benchmarks/strands.py counts as a strand entering the head);
 - ``T``: the fitted hair thickness against the true one, and the fitted stretch.
+
+``--head-fit`` as in ``panohair extract``: teacher (the default) fits to the student's points
+moved onto the teacher's surface, shell to the student's points themselves (volume/head_fit.py);
+``face``, ``side`` and ``shell`` are the student's surface either way.
 
 All lengths in mm of world units (10⁻³; the strand figures' unit). The last line gives, over
 the seeds, the correlation of ``face``, ``shell``, ``scalp`` and the fitted thickness's error with
@@ -34,21 +39,23 @@ def main() -> None:
     ap.add_argument("--seeds", default="1000-1019")
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--head-fit", choices=("teacher", "shell"), default="teacher")
     args = ap.parse_args()
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
-    from panohair.extract.pipeline import extract_seed, setup_extraction
+    from panohair.extract.pipeline import extract_seed, setup_extraction, teacher_surface
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.head_fit import fit_to_hair_shell, shell_mask
 
-    setup = setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint))
+    setup = setup_extraction(HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint, head_fit=args.head_fit))
     rows = []
     for seed in parse_seeds(args.seeds):
         heads = SyntheticHeads.from_seed(seed)
         ex, _ = extract_seed(setup, seed)
         v, hair = ex.head.vertices, ex.head.hair >= 0.5
-        _, fit = fit_to_hair_shell(setup.scalp, ex.head)  # again, for its thickness (the extraction keeps the stretch)
+        surface = teacher_surface(setup.teacher, ex.z) if args.head_fit == "teacher" else None
+        _, fit = fit_to_hair_shell(setup.scalp, ex.head, surface=surface)  # again, for its thickness (the extraction keeps the stretch)
         scalp = torch.from_numpy(ex.scalp.vertices[ex.scalp.scalp_vertex_mask]).float()
         with torch.no_grad():
             true = heads.sdf(torch.from_numpy(v).float()[None])[0].numpy()

@@ -1,7 +1,7 @@
 """Strand growth: seconds for 10,000 × 100 strands, and agreement with the synthetic teacher's truth.
 
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
-        [--checkpoint C | --truth-fields] [--rise-range LO HI] [--head-fit shell|universal]
+        [--checkpoint C | --truth-fields] [--rise-range LO HI] [--head-fit teacher|shell|universal]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -20,8 +20,9 @@ also its orientation head read at those points directly (the alternative the car
 and the strands' segments against that field at their midpoints (how closely growth follows it).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
-(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default); ``--head-fit
-universal`` roots them on the universal fit's head model instead of the one fitted per head.
+(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default); ``--head-fit``
+as in ``panohair extract``: teacher (the default) roots them on the head model fitted per head to
+the teacher's surface, shell on the one fitted to the student's, universal on the universal fit's.
 
 Baseline in the same run: the optimisation stage's time against growth's (how much the
 NeuralHaircut-style refinement costs), and the angles (to the true field and to the field they
@@ -80,6 +81,16 @@ def _field_angles(ex, volume, surface, heads, model, seed: int, count: int = 300
     return row, field
 
 
+def _true_surface(heads):
+    """The synthetic teacher's surface (positive inside) for ``--head-fit teacher`` where no
+    latent goes through the pipeline: −SDF, which crosses zero where its density crosses its
+    surface density."""
+    def inside(points: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return -heads.sdf(torch.from_numpy(np.ascontiguousarray(points, np.float32))[None])[0].numpy()
+    return inside
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1004")
@@ -89,7 +100,7 @@ def main() -> None:
     ap.add_argument("--truth-fields", action="store_true")
     ap.add_argument("--rise-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
                     help="shares of the hair's thickness between which strands rise (default: RISE_RANGE)")
-    ap.add_argument("--head-fit", choices=("shell", "universal"), default="shell",
+    ap.add_argument("--head-fit", choices=("shell", "teacher", "universal"), default="teacher",
                     help="how the head model is placed per head (HeadOptions.head_fit)")
     args = ap.parse_args()
 
@@ -124,7 +135,7 @@ def main() -> None:
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
             head = HeadMesh(v, f, lab, ori, grid)
-            scalp = place_head_model(procedural_scalp(), head, args.head_fit)
+            scalp = place_head_model(procedural_scalp(), head, args.head_fit, surface=_true_surface(heads))
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
@@ -193,7 +204,7 @@ def main() -> None:
     grow_s = np.median([r["seconds"]["fields"] + r["seconds"]["roots"] + r["seconds"]["grow"] for r in rows])
     opt_s = np.median([r["seconds"]["optimize"] for r in rows])
     what = ("exact teacher fields" if args.truth_fields else "student") + (
-        ", the universal fit's head model" if args.head_fit == "universal" else "")
+        "" if args.head_fit == "teacher" else f", the {args.head_fit} fit's head model")
     student_head = ("" if args.truth_fields else
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "

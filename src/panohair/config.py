@@ -210,10 +210,12 @@ class HeadOptions:
     """FLAME_masks.pkl: take the scalp region from its 'scalp' vertices (with --flame)."""
     depth: float = 0.08
     """Extrusion depth of the hair surface toward the scalp (world units; must reach inside the head)."""
-    head_fit: Literal["shell", "universal"] = "shell"
-    """How the head model is placed per head: shell (the universal fit, then its three axes fitted
-    to the visible skin above the jaw and the hair's outer surface over the crown) or universal
-    (the paper's universal fit alone); both are then shrunk where the hair shows the model too big."""
+    head_fit: Literal["shell", "teacher", "universal"] = "teacher"
+    """How the head model is placed per head: teacher (the universal fit, then its three axes fitted
+    to the visible skin above the jaw and the hair's outer surface over the crown, those points
+    moved onto the teacher's own surface), shell (the same fit on the student's surface) or
+    universal (the paper's universal fit alone); all are then shrunk where the hair shows the model
+    too big."""
     device: str = "cpu"
     """Torch device."""
 

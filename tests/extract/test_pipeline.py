@@ -44,9 +44,26 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     (["--depth", "-1"], "--depth"),
     (["--flame", "/nonexistent/generic_model.pkl"], "does not exist"),
     (["--flame-masks", "/nonexistent/m.pkl"], "--flame-masks needs --flame"),
-    (["--head-fit", "flame"], "invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell', 'universal')"),
+    (["--head-fit", "flame"], "invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell', 'teacher', 'universal')"),
 ])
 def test_extract_bad_input_is_one_line(args, fragment, tmp_path, student_checkpoint, capsys):
     code = main(["extract", "--checkpoint", str(student_checkpoint), "--out", str(tmp_path / "x"), *args])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and fragment in err[0], err
+
+
+def test_the_teacher_surface_is_positive_inside_and_crosses_where_the_teacher_does():
+    import torch
+
+    from panohair.extract.pipeline import teacher_surface
+    from panohair.teachers.registry import make_teacher, seed_latent
+
+    teacher = make_teacher("synthetic")
+    z = seed_latent(teacher, 3)
+    p = np.random.default_rng(0).uniform(-0.3, 0.3, (4000, 3)).astype(np.float32)
+    inside = teacher_surface(teacher, z)(p)
+    with torch.no_grad():
+        sdf = teacher.heads(z).sdf(torch.from_numpy(p)[None])[0].numpy()
+    far = np.abs(sdf) > 1e-3  # the density's float32 level test is exact only away from the surface
+    assert inside.shape == (4000,) and far.sum() > 3000
+    assert np.array_equal(inside[far] > 0, sdf[far] < 0)

@@ -5,9 +5,10 @@ import pytest
 from _hair_cap import R, T
 from _hair_cap import analytic_head as _analytic_head
 from _hair_cap import sphere_scalp_mesh
+from _hair_cap import head_sdf as _head_sdf
 
 from panohair.errors import InputError
-from panohair.volume.head_fit import fit_to_hair_shell, place_head_model
+from panohair.volume.head_fit import SNAP_REACH, fit_to_hair_shell, place_head_model, snap_to_surface
 
 
 @pytest.mark.parametrize("model_radius", [0.18, 0.22])
@@ -46,6 +47,66 @@ def test_placing_a_head_model_stretches_then_shrinks_and_refuses_unknown_fits():
     assert placed.stretch[0] == pytest.approx(R / 0.18, abs=0.02) and placed.shrink == 1.0
     with pytest.raises(InputError, match="unknown head fit 'flame'"):
         place_head_model(small, head, "flame")
+
+
+def _sphere_inside(radius: float):
+    return lambda p: (radius - np.linalg.norm(p, axis=1)).astype(np.float32)
+
+
+def test_points_snap_along_their_normals_to_the_nearest_crossing_within_reach():
+    rng = np.random.default_rng(0)
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    offset = rng.uniform(-0.9, 0.9, 500) * SNAP_REACH
+    offset[:50] = 3 * SNAP_REACH  # out of reach: no crossing, left where they are
+    p = (0.1 + offset)[:, None] * n
+    moved, found = snap_to_surface(p, n, _sphere_inside(0.1))
+    assert not found[:50].any() and found[50:].all()
+    np.testing.assert_array_equal(moved[:50], p[:50])
+    np.testing.assert_allclose(np.linalg.norm(moved[50:], axis=1), 0.1, atol=1e-6)
+    # of two crossings in reach (a shell 4 mm thick, seen from inside it), the nearer one
+    shell = lambda q: np.minimum(_sphere_inside(0.104)(q), -_sphere_inside(0.1)(q))
+    moved, found = snap_to_surface(0.1035 * n, n, shell)
+    assert found.all()
+    np.testing.assert_allclose(np.linalg.norm(moved, axis=1), 0.104, atol=1e-6)
+
+
+def test_the_teacher_fit_reads_through_a_student_that_pulls_hair_toward_the_average():
+    """The student's surface of a thin-hair head: the skin 3 mm inside the true head, the hair's
+    shell 3 mm outside it (README, Known limits). Fitted on it, the hair reads 6 mm too thick and
+    the model sits inside the skull; fitted on the teacher's surface, they come out true."""
+    import torch
+
+    from _hair_cap import Y0
+
+    def biased(p):
+        r = torch.linalg.vector_norm(p, dim=-1)
+        return torch.minimum(r - (R - 0.003), torch.maximum(r - (R + T + 0.003), Y0 - p[..., 1]))
+
+    from panohair.extract.grid import BoxGrid, GridSpec, dense_sdf_grid
+    from panohair.extract.head import HeadMesh
+    from panohair.extract.mesh import marching_cubes
+
+    spec = GridSpec(128, 0.4)
+    grid = dense_sdf_grid(biased, spec)
+    v, f = marching_cubes(grid, spec.bound)
+    student = HeadMesh(v, f, (v[:, 1] > Y0 + 0.004).astype(np.float32), np.zeros_like(v), BoxGrid.whole(grid, spec))
+
+    def teacher(q):
+        with torch.no_grad():
+            return -_head_sdf(torch.from_numpy(np.ascontiguousarray(q, np.float32))).numpy()
+
+    model = sphere_scalp_mesh(0.19)
+    _, on_student = fit_to_hair_shell(model, student)
+    _, on_teacher = fit_to_hair_shell(model, student, surface=teacher)
+    assert on_student.thickness == pytest.approx(T + 0.006, abs=0.002)
+    assert on_teacher.thickness == pytest.approx(T, abs=0.0015)
+    np.testing.assert_allclose(on_teacher.axes * 0.19, [R] * 3, atol=0.002)
+    assert np.all(on_student.axes * 0.19 < R - 0.001)
+    placed = place_head_model(model, student, "teacher", surface=teacher)
+    np.testing.assert_allclose(placed.stretch, on_teacher.axes)
+    with pytest.raises(InputError, match="--head-fit teacher needs the teacher's surface"):
+        place_head_model(model, student, "teacher")
 
 
 def test_stretching_keeps_the_sdf_and_vertices_together_and_refuses_bad_factors():

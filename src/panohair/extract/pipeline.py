@@ -3,7 +3,8 @@
 Stages (each timed in the report): the teacher's tri-grid for z; the student's SDF on the
 extraction grid (sparse coarse-to-fine by default); marching cubes; hair labels and orientations
 at the vertices; the hair's outer surface; the scalp model (procedural, or a FLAME file) placed by
-the universal fit, fitted to the head's visible skin and hair shell (:mod:`panohair.volume.head_fit`)
+the universal fit, fitted to the head's visible skin and hair shell, read on the teacher's own
+surface (:mod:`panohair.volume.head_fit`),
 and shrunk where the hair's surface shows it too big (:mod:`panohair.volume.under_hair`); the
 extruded, head-subtracted hair volume. ``panohair extract`` runs them and
 writes the three PLYs; ``panohair generate`` reuses :func:`extract_latent` and goes on to strands.
@@ -16,6 +17,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -31,10 +33,10 @@ from panohair.io.meshes import write_ply
 from panohair.progress import progress_bar
 from panohair.student.model import Student
 from panohair.volume.hair_volume import HairVolume, hair_volume
-from panohair.volume.head_fit import HEAD_FITS, place_head_model
+from panohair.volume.head_fit import HEAD_FITS, SurfaceFn, place_head_model
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
 
-__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "write_extraction"]
+__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "teacher_surface", "write_extraction"]
 
 COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
 
@@ -62,9 +64,10 @@ def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> S
 
 def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: GridSpec | None = None,
                    sparse: bool = True, depth: float = 0.08, progress=None, head_fit: str = "shell",
-                   under_hair: dict | None = None) -> Extraction:
-    """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``head_fit`` and
-    ``under_hair``: how :func:`place_head_model` places the head model."""
+                   under_hair: dict | None = None, surface: SurfaceFn | None = None) -> Extraction:
+    """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``head_fit``, ``under_hair``
+    and ``surface`` (the teacher's, :func:`teacher_surface`): how :func:`place_head_model` places
+    the head model."""
     timings: dict[str, float] = {}
     head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
     timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
@@ -73,7 +76,7 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     timings["hair_surface"] = time.perf_counter() - t
     t = time.perf_counter()
-    scalp = place_head_model(scalp, head, head_fit, under_hair)
+    scalp = place_head_model(scalp, head, head_fit, under_hair, surface=surface)
     timings["scalp_fit"] = time.perf_counter() - t
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
@@ -122,7 +125,7 @@ class ExtractionSetup:
     sparse: bool
     device: torch.device
     seconds: float
-    head_fit: str = "shell"
+    head_fit: str = "teacher"
     under_hair: dict = field(default_factory=dict)
 
 
@@ -155,6 +158,19 @@ def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
     return extract_z(setup, seed_latent(setup.teacher, seed))
 
 
+def teacher_surface(teacher, z: Tensor) -> SurfaceFn:
+    """The teacher's surface for latent z (1, Z) as a :data:`SurfaceFn`: its density minus its
+    surface density at points (M, 3) (positive inside)."""
+    level = teacher.surface_density(None)
+
+    def inside(points: np.ndarray) -> np.ndarray:
+        pts = torch.from_numpy(np.ascontiguousarray(points, np.float32)).to(z.device)[None]
+        with torch.no_grad():
+            return (teacher.density(z, pts)[0] - level).cpu().numpy()
+
+    return inside
+
+
 def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     """Extract a latent z (1, 512). Returns the extraction and its timings."""
     z = z.to(setup.device)
@@ -163,7 +179,8 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
         trigrid = setup.teacher.trigrid(z)
     t_trigrid = time.perf_counter() - t
     result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth,
-                            head_fit=setup.head_fit, under_hair=setup.under_hair)
+                            head_fit=setup.head_fit, under_hair=setup.under_hair,
+                            surface=teacher_surface(setup.teacher, z) if setup.head_fit == "teacher" else None)
     result.z = z
     return result, {"trigrid": t_trigrid, **result.timings}
 
