@@ -40,7 +40,7 @@ The readouts start at zero, so the SDF still starts exactly as the sphere.
 The tangent plane (``tangent_orientation``; off by default, as in the paper's model). The paper
 asks the orientations to lie in the surface's tangent plane through L_tan, a loss of weight
 λ4 = 10; the separate attribute trunk does not see the SDF's gradient, and it stays out of the plane
-(the shipped fifteenth: L_tan 0.120, while the TRUE orientations against its normals give 0.088;
+(the shipped sixteenth: L_tan 0.119, while the TRUE orientations against its normals give 0.083;
 λ4 = 30 moved it by 0.004). With the flag the head's vector is projected onto the tangent plane of
 the student's own SDF — the limit λ4 → ∞, exact — so L_tan is 0 by construction and the loss term
 has no gradient; the normal is detached, so the orientation losses still cannot move the
