@@ -9,7 +9,8 @@ then, against the truth, the mean angle between strand segments (past each stran
 scalp) and the true orientation field at their midpoints, the share of strand points inside the
 extracted hair volume (within one voxel) and inside the true one (within 3 mm; the others split
 into those inside the true head and those past the true hair), the share of strands entering
-the true head by more than 3 mm, and the ratio of each strand's length (past the rise) to the
+the true head by more than 3 mm (and the head model's SDF at those points, 10/50/90 % quantiles in
+mm: about 0 where the model itself lies that deep inside the true head), and the ratio of each strand's length (past the rise) to the
 true strand traced from the same root (projected onto the true scalp) and the same relative
 height in the hair (our rise over our volume's thickness there; the true strand keeps the level
 it starts on, so its length depends on that height) — the share within 20 %; and the same
@@ -163,6 +164,11 @@ def main() -> None:
             crossing = float(inside_head.any(1).float().mean())
             along = torch.cat([torch.zeros(len(pts), 1), torch.cumsum((pts[:, 1:] - pts[:, :-1]).norm(dim=-1), 1)], 1)
             crossing_body = float((inside_head & (along > rise[:, None] + 1e-4)).any(1).float().mean())
+            # where the points inside the true head lie against the head model the strands were kept
+            # out of: about 0 means the model itself lies inside the true head there (its shape or its fit)
+            deep = flat[inside_head.reshape(-1)].numpy()
+            model_at_deep = (np.quantile(1000 * ex.scalp.head_sdf(deep), [0.1, 0.5, 0.9]).round(2).tolist()
+                             if len(deep) else None)
         # true strands from the same roots, projected onto the true scalp
         roots = pts[:, 0].clone()[None]
         for _ in range(8):
@@ -190,6 +196,7 @@ def main() -> None:
                "outside_true_in_head": round(in_true_head, 4),
                "outside_true_past_hair": round(1 - in_true - in_true_head, 4),
                "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
+               "crossing_points_head_model_sdf_mm": model_at_deep,
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
                "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
                "length_ratio_median_random_depth": round(float(np.median(ratio_random[long_random])), 3),
