@@ -169,6 +169,11 @@ def main() -> None:
             deep = flat[inside_head.reshape(-1)].numpy()
             model_at_deep = (np.quantile(1000 * ex.scalp.head_sdf(deep), [0.1, 0.5, 0.9]).round(2).tolist()
                              if len(deep) else None)
+            deep_where = ({"median_xyz": np.median(deep.astype(np.float64), 0).round(3).tolist(),
+                           "median_abs_x": round(float(np.median(np.abs(deep[:, 0]))), 3),
+                           "true_depth_mm_50_90_max": np.quantile(-1000 * head_sdf.numpy()[inside_head.reshape(-1).numpy()],
+                                                                  [0.5, 0.9, 1.0]).round(2).tolist()}
+                          if len(deep) else None)
         # true strands from the same roots, projected onto the true scalp
         roots = pts[:, 0].clone()[None]
         for _ in range(8):
@@ -196,7 +201,7 @@ def main() -> None:
                "outside_true_in_head": round(in_true_head, 4),
                "outside_true_past_hair": round(1 - in_true - in_true_head, 4),
                "strands_crossing_head": round(crossing, 4), "crossing_past_rise": round(crossing_body, 4),
-               "crossing_points_head_model_sdf_mm": model_at_deep,
+               "crossing_points_head_model_sdf_mm": model_at_deep, "crossing_points": deep_where,
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
                "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
                "length_ratio_median_random_depth": round(float(np.median(ratio_random[long_random])), 3),
