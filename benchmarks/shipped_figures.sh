@@ -2,7 +2,7 @@
 # Every README figure of the shipped student, measured again in one run, with the previously shipped
 # student beside it wherever a time is reported (times vary by day, so only a same-run pair compares).
 #
-#     benchmarks/shipped_figures.sh docs/training/fourteenth/student out/ship
+#     benchmarks/shipped_figures.sh docs/training/fifteenth/student out/ship
 #
 # Run it alone on the machine (about 40 min on 2 cores): the timed figures are wall clock. Each step's
 # stdout and stderr go to OUT/<step>.txt and OUT/<step>.err; the commands' outputs to OUT/runs/.
