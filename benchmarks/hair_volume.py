@@ -101,16 +101,6 @@ def _diagnostic_scalp(kind: str, heads, head):
     return sc.procedural_scalp((s, t))
 
 
-def _true_surface(heads):
-    """The synthetic teacher's surface (positive inside) for ``--head-fit teacher`` where no
-    latent goes through the pipeline: −SDF, which crosses zero where its density crosses its
-    surface density."""
-    def inside(points: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return -heads.sdf(torch.from_numpy(np.ascontiguousarray(points, np.float32))[None])[0].numpy()
-    return inside
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1099")
@@ -147,7 +137,7 @@ def main() -> None:
     from panohair.extract.grid import GridSpec, sparse_sdf_box
     from panohair.extract.head import HeadMesh, extract_head, vertex_attributes
     from panohair.extract.mesh import is_manifold, is_watertight, marching_cubes
-    from panohair.extract.pipeline import extract_seed, setup_extraction
+    from panohair.extract.pipeline import extract_seed, sdf_surface, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.head_fit import place_head_model
@@ -191,7 +181,7 @@ def main() -> None:
                 lab = vertex_attributes(setup.model, trigrid, v)[0]
             head = HeadMesh(v, f, lab, np.zeros_like(v), grid, grid_stats)
             scalp = place_head_model(procedural_scalp() if setup is None else setup.scalp, head, args.head_fit, fit_args,
-                                     surface=_true_surface(heads))
+                                     surface=sdf_surface(heads.sdf))
             vol = hair_volume(head, scalp)
             timings = {"total": time.perf_counter() - t0}
             pipeline_peak = _peak_gib()

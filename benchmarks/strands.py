@@ -82,16 +82,6 @@ def _field_angles(ex, volume, surface, heads, model, seed: int, count: int = 300
     return row, field
 
 
-def _true_surface(heads):
-    """The synthetic teacher's surface (positive inside) for ``--head-fit teacher`` where no
-    latent goes through the pipeline: −SDF, which crosses zero where its density crosses its
-    surface density."""
-    def inside(points: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return -heads.sdf(torch.from_numpy(np.ascontiguousarray(points, np.float32))[None])[0].numpy()
-    return inside
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1004")
@@ -111,7 +101,7 @@ def main() -> None:
     from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
-    from panohair.extract.pipeline import Extraction, extract_seed, setup_extraction
+    from panohair.extract.pipeline import Extraction, extract_seed, sdf_surface, setup_extraction
     from panohair.strands.grow import RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
@@ -136,7 +126,7 @@ def main() -> None:
                 lab = heads.hair_label(torch.from_numpy(v)[None])[0].numpy()
             ori = heads.orientation(torch.from_numpy(v)[None])[0].detach().numpy()
             head = HeadMesh(v, f, lab, ori, grid)
-            scalp = place_head_model(procedural_scalp(), head, args.head_fit, surface=_true_surface(heads))
+            scalp = place_head_model(procedural_scalp(), head, args.head_fit, surface=sdf_surface(heads.sdf))
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)

@@ -67,3 +67,13 @@ def test_the_teacher_surface_is_positive_inside_and_crosses_where_the_teacher_do
     far = np.abs(sdf) > 1e-3  # the density's float32 level test is exact only away from the surface
     assert inside.shape == (4000,) and far.sum() > 3000
     assert np.array_equal(inside[far] > 0, sdf[far] < 0)
+
+
+def test_an_sdf_surface_is_minus_the_sdf():
+    import torch
+
+    from panohair.extract.pipeline import sdf_surface
+
+    p = np.random.default_rng(1).uniform(-0.5, 0.5, (100, 3)).astype(np.float32)
+    got = sdf_surface(lambda q: torch.linalg.vector_norm(q, dim=-1) - 0.3)(p)
+    np.testing.assert_allclose(got, 0.3 - np.linalg.norm(p, axis=1), atol=1e-6)

@@ -36,7 +36,8 @@ from panohair.volume.hair_volume import HairVolume, hair_volume
 from panohair.volume.head_fit import HEAD_FITS, SurfaceFn, place_head_model
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
 
-__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "teacher_surface", "write_extraction"]
+__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "sdf_surface", "teacher_surface",
+           "write_extraction"]
 
 COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
 
@@ -158,17 +159,28 @@ def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
     return extract_z(setup, seed_latent(setup.teacher, seed))
 
 
+def _surface_fn(inside, device: torch.device | str = "cpu") -> SurfaceFn:
+    """A :data:`SurfaceFn` from a torch field ``inside``: points (1, M, 3) → (1, M), positive inside."""
+
+    def surface(points: np.ndarray) -> np.ndarray:
+        pts = torch.from_numpy(np.ascontiguousarray(points, np.float32)).to(device)[None]
+        with torch.no_grad():
+            return inside(pts)[0].cpu().numpy()
+
+    return surface
+
+
 def teacher_surface(teacher, z: Tensor) -> SurfaceFn:
     """The teacher's surface for latent z (1, Z) as a :data:`SurfaceFn`: its density minus its
     surface density at points (M, 3) (positive inside)."""
     level = teacher.surface_density(None)
+    return _surface_fn(lambda p: teacher.density(z, p) - level, z.device)
 
-    def inside(points: np.ndarray) -> np.ndarray:
-        pts = torch.from_numpy(np.ascontiguousarray(points, np.float32)).to(z.device)[None]
-        with torch.no_grad():
-            return (teacher.density(z, pts)[0] - level).cpu().numpy()
 
-    return inside
+def sdf_surface(sdf) -> SurfaceFn:
+    """An SDF's surface (points (1, M, 3) → (1, M), negative inside) as a :data:`SurfaceFn`: −SDF.
+    For the synthetic teacher's exact SDF it crosses zero where :func:`teacher_surface` does."""
+    return _surface_fn(lambda p: -sdf(p))
 
 
 def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:

@@ -124,8 +124,9 @@ def snap_to_surface(points: np.ndarray, normals: np.ndarray, inside: SurfaceFn, 
     cross = (f[:, :-1] > 0) & (f[:, 1:] <= 0)
     score = np.where(cross, np.abs(0.5 * (t[:-1] + t[1:]))[None], np.inf)
     k = score.argmin(1)
-    found = np.isfinite(score[np.arange(len(points)), k])
-    f0, f1 = f[np.arange(len(points)), k], f[np.arange(len(points)), k + 1]
+    found = cross.any(1)
+    rows = np.arange(len(points))
+    f0, f1 = f[rows, k], f[rows, k + 1]
     w = np.where(found, f0 / np.where(found, f0 - f1, 1.0), 0.0)
     shift = np.where(found, t[k] + w * (t[1] - t[0]), 0.0)
     return points + shift[:, None] * normals, found
