@@ -1,7 +1,8 @@
 """Strand growth: seconds for 10,000 × 100 strands, and agreement with the synthetic teacher's truth.
 
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
-        [--checkpoint C | --truth-fields] [--rise-range LO HI] [--head-fit teacher|shell|universal]
+        [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
+        [--head-fit teacher|shell|universal]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -15,13 +16,18 @@ true strand traced from the same root (projected onto the true scalp) and the sa
 height in the hair (our rise over our volume's thickness there; the true strand keeps the level
 it starts on, so its length depends on that height) — the share within 20 %; and the same
 against a true strand started at the teacher's own random height (15–85 %), as first measured.
+(The true strands are traced at 1 mm steps since stop 46; at the earlier 3 mm, tight curls ended
+at their first sharp turn, and the lengths figure compared against strands a sixth as long on
+seed 1008.)
 And the orientation field the strands follow (carried from the hair surface into the volume),
 against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
 and the strands' segments against that field at their midpoints (how closely growth follows it).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
-(:data:`panohair.strands.grow.RISE_RANGE`; ``0.15 0.85`` is the earlier default); ``--head-fit``
+(:data:`panohair.strands.grow.RISE_RANGE`; ``0.3 0.9`` was the default until stop 46, ``0.15 0.85``
+before it), ``--max-length``
+caps them at another length than :data:`panohair.strands.grow.MAX_LENGTH`; ``--head-fit``
 as in ``panohair extract``: teacher (the default) roots them on the head model fitted per head to
 the teacher's surface, shell on the one fitted to the student's, universal on the universal fit's.
 
@@ -91,6 +97,8 @@ def main() -> None:
     ap.add_argument("--truth-fields", action="store_true")
     ap.add_argument("--rise-range", type=float, nargs=2, metavar=("LO", "HI"), default=None,
                     help="shares of the hair's thickness between which strands rise (default: RISE_RANGE)")
+    ap.add_argument("--max-length", type=float, default=None,
+                    help="the longest strand, world units (default: MAX_LENGTH; 0.7 until stop 46)")
     ap.add_argument("--head-fit", choices=("shell", "teacher", "universal"), default="teacher",
                     help="how the head model is placed per head (HeadOptions.head_fit)")
     args = ap.parse_args()
@@ -102,7 +110,7 @@ def main() -> None:
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import Extraction, extract_seed, sdf_surface, setup_extraction
-    from panohair.strands.grow import RISE_RANGE, hair_thickness
+    from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
@@ -111,6 +119,9 @@ def main() -> None:
     from panohair.volume.head_fit import place_head_model
 
     rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
+    max_length = MAX_LENGTH if args.max_length is None else args.max_length
+    if not max_length > 0.0:
+        ap.error(f"--max-length {max_length}: need a positive length")
     if not 0.0 <= rise_range[0] <= rise_range[1] <= 1.0:
         ap.error(f"--rise-range {rise_range[0]} {rise_range[1]}: need 0 <= LO <= HI <= 1")
     setup = None if args.truth_fields else setup_extraction(
@@ -130,7 +141,7 @@ def main() -> None:
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
-        g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range)
+        g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
@@ -140,7 +151,8 @@ def main() -> None:
         ang, to_field = _angles(pts, rise, heads, field)
         # the baseline: the same strands before the optimisation (the pipeline is deterministic,
         # so without its iterations it gives the strands the optimisation started from)
-        grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range)
+        grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range,
+                                     max_length=max_length)
         ang_grown, to_field_grown = _angles(torch.from_numpy(grown.points), rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
@@ -210,7 +222,7 @@ def main() -> None:
     student_head = ("" if args.truth_fields else
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
-          f"of the hair's thickness): median {grow_s + opt_s:.1f} s per head "
+          f"of the hair's thickness, at most {max_length:g} long): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
           f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (before the optimisation "
           f"{mean('angle_before_optimisation_deg'):.1f}°; the field they follow, inside "

@@ -188,3 +188,14 @@ def test_resample_polylines_is_equal_arclength():
 def test_bad_root_count_is_refused(scene):
     with pytest.raises(InputError, match="strand count"):
         sample_roots(scene["scalp"], scene["field"], 0)
+
+
+def test_max_length_caps_the_strands(scene):
+    # the cap counts the strand past its rise; strands on the cap here run up to about 0.1
+    roots = scene["roots"]
+    r, n = torch.from_numpy(roots.positions[:200]), torch.from_numpy(roots.normals[:200])
+    _, capped, rise = grow_strands(r, n, scene["field"], scene["orient"], scene["surface"], max_length=0.02)
+    _, free, _ = grow_strands(r, n, scene["field"], scene["orient"], scene["surface"])
+    past_rise = (capped - rise).numpy()
+    assert past_rise.max() <= 0.02 + 2 * 0.002 + 1e-6  # within two steps (the last one, resampled)
+    assert (free.numpy() - rise.numpy() > 0.03).mean() > 0.5  # uncapped, most run on

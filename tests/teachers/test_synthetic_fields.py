@@ -370,6 +370,18 @@ def test_strands_stay_inside_and_follow_the_field():
     assert pts[1, :, -1, 1].min() < -0.25
 
 
+def test_true_strands_resolve_tight_curls_at_the_default_step():
+    # seed 1008 is the standard set's tightest curl: at a 3 mm step most of its true strands
+    # stopped at their first sharp turn (median 0.06 of 0.2); the default must have converged
+    h = SyntheticHeads.from_seed([1008])
+    roots = sample_scalp_roots(h, 30, torch.Generator().manual_seed(3))
+    _, lengths = trace_strands(h, roots, n_points=10, max_length=0.2)
+    _, finer = trace_strands(h, roots, n_points=10, step=0.0005, max_length=0.2)
+    print(f"\ncurly true strands: mean length {lengths.mean():.4f} at the default step, {finer.mean():.4f} at 0.5 mm")
+    assert abs(lengths.mean().item() - finer.mean().item()) <= 0.05 * finer.mean().item()
+    assert lengths.median().item() > 0.1
+
+
 def test_strands_start_at_given_fractions_of_the_hair_thickness():
     h = SyntheticHeads.from_seed([4])
     roots = sample_scalp_roots(h, 40, torch.Generator().manual_seed(2))

@@ -26,22 +26,28 @@ from torch import Tensor
 
 from panohair.strands.fields import GridField, OrientationField
 
-__all__ = ["RISE_RANGE", "grow_strands", "growth_hint", "resample_polylines"]
+__all__ = ["MAX_LENGTH", "RISE_RANGE", "grow_strands", "growth_hint", "resample_polylines"]
 
 RIDGE_GRADIENT = 0.7
 """|∇d| below which a strand does not correct its depth (d: the distance to the outer surface)."""
 
-RISE_RANGE = (0.3, 0.9)
+MAX_LENGTH = 1.0
+"""The longest strand (world units), as long as the synthetic teacher's longest true strand
+(:func:`panohair.teachers.synthetic.trace_strands`): tight curls spend their length in turns, and
+at 0.7 (until stop 46) a third of seed 1008's strands ended at the cap, not at their tips."""
+
+RISE_RANGE = (0.45, 0.95)
 """The shares of the hair's local thickness (0: the scalp model, 1: the outer surface) between
-which a strand's rise ends, drawn uniformly. The lower part of the hair volume is bounded by the
-scalp model, placed from what the outer surface shows (when this range was chosen, by the
-universal fit alone, 6.4 mm RMS from the true heads): the least certain part of the volume, and
-the one where the orientations, seen at the outer surface and carried inward, have departed most
-from the truth. Strands laid there sat inside larger true skulls and followed a worse field:
-from 15–85 % to 30–90 % (the shipped student, seeds 1000–1019, README) the strands entering the
-true head past their rise went from 10.2 % to 6.3 % and their angle to the true field from 25.8°
-to 25.0°, for 1.2 points more of their points past the true hair.
-Every strand still crosses the lower layers in its rise."""
+which a strand's rise ends, drawn uniformly. The lowest layers lie along the scalp model and
+furthest from the outer surface whose orientations, carried inward, the strands follow; there
+that field departs most from the truth. From 15–85 % to 30–90 % (the seventh student, seeds
+1000–1019, its scalp model then placed by the universal fit alone, 6.4 mm RMS from the true
+heads) the strands entering the true head past their rise went from 10.2 % to 6.3 % and their
+angle to the true field from 25.8° to 25.0°. From 30–90 % to 45–95 % (stop 46: the sixteenth,
+seeds 1000–1009, the scalp model fitted on the teacher's surface to within a millimetre) the
+angle went from 25.7° to 24.1°, lengths within 20 % of the true ones from 61 % to 64 % and the
+strands entering the head from 0.2 % to 0.1 %, for 0.1 point more of their points past the
+true hair (README). Every strand still crosses the lower layers in its rise."""
 
 
 def growth_hint(points: Tensor, crown_axis_origin=(0.0, 0.05, -0.02)) -> Tensor:
@@ -89,7 +95,7 @@ def hair_thickness(volume: GridField, roots: Tensor, normals: Tensor, reach: flo
 @torch.no_grad()
 def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation: OrientationField,
                  surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
-                 max_length: float = 0.7, rise_range: tuple[float, float] = RISE_RANGE,
+                 max_length: float = MAX_LENGTH, rise_range: tuple[float, float] = RISE_RANGE,
                  min_progress: float = 0.5, seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
     """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), their lengths
     (R,) and the length of their first part (R,), the rise from the scalp along the normal (the

@@ -16,7 +16,7 @@ import torch
 
 from panohair.extract.pipeline import Extraction
 from panohair.strands.fields import GridField, orientation_field, surface_distance
-from panohair.strands.grow import RISE_RANGE, grow_strands
+from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, grow_strands
 from panohair.strands.optimize import optimize_strands
 from panohair.strands.roots import Roots, sample_roots
 
@@ -53,9 +53,10 @@ def strand_fields(ex: Extraction) -> tuple[GridField, GridField]:
 
 def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 100, seed: int = 0,
                          iterations: int = 40, progress=None,
-                         rise_range: tuple[float, float] = RISE_RANGE) -> GrownStrands:
-    """Strands for one extraction (empty when it has no hair volume); ``rise_range``: see
-    :data:`panohair.strands.grow.RISE_RANGE`."""
+                         rise_range: tuple[float, float] = RISE_RANGE,
+                         max_length: float = MAX_LENGTH) -> GrownStrands:
+    """Strands for one extraction (empty when it has no hair volume); ``rise_range`` and
+    ``max_length``: see :data:`panohair.strands.grow.RISE_RANGE`, :data:`~panohair.strands.grow.MAX_LENGTH`."""
     timings: dict[str, float] = {}
     if len(ex.volume.faces) == 0 or len(ex.hair.vertices) == 0:
         empty = np.zeros((0, n_points, 3), np.float32)
@@ -71,7 +72,8 @@ def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 10
     timings["roots"] = time.perf_counter() - t
     t = time.perf_counter()
     pts, lengths, rise = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals), volume,
-                                      orient, surface, n_points=n_points, seed=seed, rise_range=rise_range)
+                                      orient, surface, n_points=n_points, seed=seed, rise_range=rise_range,
+                                      max_length=max_length)
     timings["grow"] = time.perf_counter() - t
     t = time.perf_counter()
     pts, history = optimize_strands(pts, volume, orient, surface, iterations=iterations, progress=progress)

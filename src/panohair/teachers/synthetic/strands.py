@@ -18,7 +18,13 @@
     more than 25° or halves it (the sharp corner where a deep level set meets a cut).
 
   Each polyline is then resampled to ``n_points`` points at equal arclength. Everything is
-  vectorised over heads and strands; the only loop is over steps.
+  vectorised over heads and strands; the only loop is over steps, and each step evaluates only
+  the strands still growing.
+
+  The step is 1 mm: tight curls turn by more than 60° in a longer one, which the whorl test reads
+  as a stop. At 3 mm (the default until stop 46) 72 % of seed 1008's strands stopped so, and its
+  median true length was 0.066 against 0.399 at 1 mm and 0.398 at 0.75 mm (10,000 roots); seed
+  1006's 0.13 against 0.32.
 """
 
 from __future__ import annotations
@@ -90,7 +96,7 @@ def sample_scalp_roots(heads: SyntheticHeads, n_roots: int,
 
 
 def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 100,
-                  step: float = 0.003, max_length: float = 1.0,
+                  step: float = 0.001, max_length: float = 1.0,
                   depth: tuple[float, float] = (0.15, 0.85),
                   generator: torch.Generator | None = None,
                   fractions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -132,8 +138,8 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         p = roots + (frac * thick).unsqueeze(-1) * nrm
         s0 = heads.hair_sdf(p)  # the level each strand keeps
         n_steps = math.ceil(max_length / step)
-        F = heads.flow(p)
-        d_prev = F["orientation"]
+        o_p = heads.flow(p)["orientation"]
+        d_prev = o_p.clone()  # both are updated in place below
         # stop once the cuts bound the strand's level set: the excess over the wall grows by 1e-3
         # beyond its value at the start (roots near the hairline may start inside the rounding)
         k_stop = heads.hair_cut_excess(p) + 1e-3
@@ -141,32 +147,39 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         last_disp = d_prev * step
         pts = [p]
         for _ in range(n_steps):
-            if not bool(active.any()):
+            # step only the strands (columns) still growing in some head: most curly and short
+            # strands end long before max_length, and the field evaluations dominate
+            cols = active.any(0).nonzero().squeeze(-1)
+            if len(cols) == 0:
                 break
-            o1 = F["orientation"]
-            o1 = o1 * torch.sign((o1 * d_prev).sum(-1, keepdim=True) + 1e-12)
-            turn_ok = (o1 * d_prev).sum(-1) > 0.5
-            pm = p + 0.5 * step * o1
+            pc, ac, s0c = p[:, cols], active[:, cols], s0[:, cols]
+            o1 = o_p[:, cols]
+            dpc, ldc = d_prev[:, cols], last_disp[:, cols]
+            o1 = o1 * torch.sign((o1 * dpc).sum(-1, keepdim=True) + 1e-12)
+            turn_ok = (o1 * dpc).sum(-1) > 0.5
+            pm = pc + 0.5 * step * o1
             o2 = heads.orientation(pm)
             o2 = o2 * torch.sign((o2 * o1).sum(-1, keepdim=True) + 1e-12)
-            q = p + step * o2
+            q = pc + step * o2
             s, g = heads.hair_sdf_grad(q)
-            q = q - ((s - s0) / (g * g).sum(-1).clamp_min(1e-12)).unsqueeze(-1) * g
+            q = q - ((s - s0c) / (g * g).sum(-1).clamp_min(1e-12)).unsqueeze(-1) * g
             Fq = heads.flow(q)
             head_q = heads.head_sdf(q)
             excess_q = heads.hair_cut_excess(q)
-            disp = q - p  # the step actually taken (after the projection)
+            disp = q - pc  # the step actually taken (after the projection)
             dn = disp.norm(dim=-1)
-            straight = (disp * last_disp).sum(-1) > 0.5 * dn * last_disp.norm(dim=-1)
+            straight = (disp * ldc).sum(-1) > 0.5 * dn * ldc.norm(dim=-1)
             # the projection must not divert the step (it does where the level set has a corner)
             straight = straight & ((disp * o2).sum(-1) > 0.9 * dn) & (dn > 0.5 * step)
-            ok = (active & turn_ok & straight & (head_q > 0) & (Fq["hair_sdf"] < 0)
-                  & ((Fq["hair_sdf"] - s0).abs() < 2e-3) & (excess_q < k_stop) & (q[..., 1] > -0.5))
-            p = torch.where(ok.unsqueeze(-1), q, p)
-            d_prev = torch.where(ok.unsqueeze(-1), o2, d_prev)
-            last_disp = torch.where(ok.unsqueeze(-1), disp, last_disp)
-            F = {"orientation": torch.where(ok.unsqueeze(-1), Fq["orientation"], F["orientation"])}
-            active = ok
+            ok = (ac & turn_ok & straight & (head_q > 0) & (Fq["hair_sdf"] < 0)
+                  & ((Fq["hair_sdf"] - s0c).abs() < 2e-3) & (excess_q < k_stop[:, cols]) & (q[..., 1] > -0.5))
+            okx = ok.unsqueeze(-1)
+            p = p.clone()  # the previous step's points stay in pts
+            p[:, cols] = torch.where(okx, q, pc)
+            d_prev[:, cols] = torch.where(okx, o2, dpc)
+            last_disp[:, cols] = torch.where(okx, disp, ldc)
+            o_p[:, cols] = torch.where(okx, Fq["orientation"], o_p[:, cols])
+            active[:, cols] = ok
             pts.append(p)
         poly = torch.stack(pts, -2)  # (N, R, S, 3)
         return resample_polylines(poly, n_points)
