@@ -34,7 +34,9 @@ RIDGE_GRADIENT = 0.7
 MAX_LENGTH = 1.0
 """The longest strand (world units), as long as the synthetic teacher's longest true strand
 (:func:`panohair.teachers.synthetic.trace_strands`): tight curls spend their length in turns, and
-at 0.7 (until stop 46) a third of seed 1008's strands ended at the cap, not at their tips."""
+at 0.7 (until stop 46) a third of seed 1008's strands ended at the cap, not at their tips. The
+cap still binds there: 32 % of 1008's true strands reach the teacher's own 1.0 (1006: 4 %), so
+both sides of the lengths figure are cut at the same length."""
 
 RISE_RANGE = (0.45, 0.95)
 """The shares of the hair's local thickness (0: the scalp model, 1: the outer surface) between
