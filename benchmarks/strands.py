@@ -12,9 +12,9 @@ extracted hair volume (within one voxel) and inside the true one (within 3 mm; t
 into those inside the true head and those past the true hair), the share of strands entering
 the true head by more than 3 mm (and the head model's SDF at those points, 10/50/90 % quantiles in
 mm: about 0 where the model itself lies that deep inside the true head), and the ratio of each
-strand's length (past the rise) to the true strand traced from the same root (projected onto the true scalp) and the same relative
-height in the hair (our rise over our volume's thickness there; the true strand keeps the level
-it starts on, so its length depends on that height) — the share within 20 %; and the same
+strand's length (past the rise) to the true strand traced from the same root (projected onto the
+true scalp) and the same relative height in the hair (our rise over our volume's thickness there;
+the true strand keeps the level it starts on, so its length depends on that height) — the share within 20 %; and the same
 against a true strand started at the teacher's own random height (15–85 %), as first measured.
 (The true strands are traced at 1 mm steps since stop 46; at the earlier 3 mm, tight curls ended
 at their first sharp turn, and the lengths figure compared against strands a sixth as long on
