@@ -14,8 +14,9 @@ the true head by more than 3 mm (and the head model's SDF at those points, 10/50
 mm: about 0 where the model itself lies that deep inside the true head), and the ratio of each
 strand's length (past the rise) to the true strand traced from the same root (projected onto the
 true scalp) and the same relative height in the hair (our rise over our volume's thickness there;
-the true strand keeps the level it starts on, so its length depends on that height) — the share within 20 %; and the same
-against a true strand started at the teacher's own random height (15–85 %), as first measured.
+the true strand keeps the level it starts on, so its length depends on that height) — the share
+within 20 %; and the same against a true strand started at the teacher's own random height
+(15–85 %), as first measured.
 (The true strands are traced at 1 mm steps since stop 46; at the earlier 3 mm, tight curls ended
 at their first sharp turn, and the lengths figure compared against strands a sixth as long on
 seed 1008.)
