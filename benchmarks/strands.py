@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
         [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
         [--head-fit teacher|shell|universal]
+    .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -20,6 +21,12 @@ within 20 %; and the same against a true strand started at the teacher's own ran
 (The true strands are traced at 1 mm steps since stop 46; at the earlier 3 mm, tight curls ended
 at their first sharp turn, and the lengths figure compared against strands a sixth as long on
 seed 1008.)
+At the same midpoints, the angle between the true orientation there and at the outer-surface
+point above (:func:`panohair.teachers.synthetic.truth.carried_truth_angle`): what a field carried
+from the surface, even one with the exact surface orientations, gives at those points — the
+bound on the first figure that the strands' depths leave. ``--carry-ceiling`` measures only that
+bound, at uniform points inside the true hair volume, with no student and no strands (seconds
+per seed).
 And the orientation field the strands follow (carried from the hair surface into the volume),
 against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
@@ -47,17 +54,60 @@ import torch
 import torch.nn.functional as F
 
 
-def _angles(points: torch.Tensor, rise: torch.Tensor, heads, field=None) -> tuple[torch.Tensor, torch.Tensor | None]:
-    """Angles (degrees) of the strand segments past the rise to the true orientation at their
-    midpoints, and (with ``field``) to the orientation field the strands were grown along."""
+def _segments(points: torch.Tensor, rise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The strand segments past the rise (K, 3) and their midpoints (K, 3)."""
     seg = points[:, 1:] - points[:, :-1]
     mid = 0.5 * (points[:, 1:] + points[:, :-1])
     arclength = torch.cumsum(seg.norm(dim=-1), 1)
     ok = (seg.norm(dim=-1) > 1e-7) & (arclength > rise[:, None] + 1e-4)
+    return seg[ok], mid[ok]
+
+
+def _angles(points: torch.Tensor, rise: torch.Tensor, heads, field=None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Angles (degrees) of the strand segments past the rise to the true orientation at their
+    midpoints, and (with ``field``) to the orientation field the strands were grown along."""
+    seg, mid = _segments(points, rise)
     with torch.no_grad():
-        targets = [heads.orientation(mid[ok][None])[0]] + ([] if field is None else [field(mid[ok], seg[ok])])
-    out = [torch.rad2deg(torch.acos(F.cosine_similarity(seg[ok], o, dim=-1).abs().clamp(max=1))) for o in targets]
+        targets = [heads.orientation(mid[None])[0]] + ([] if field is None else [field(mid, seg)])
+    out = [torch.rad2deg(torch.acos(F.cosine_similarity(seg, o, dim=-1).abs().clamp(max=1))) for o in targets]
     return out[0], (out[1] if field is not None else None)
+
+
+DEPTH_BINS = {"0-5mm": (0, 0.005), "5-15mm": (0.005, 0.015), "15-30mm": (0.015, 0.03), ">30mm": (0.03, 9.0)}
+"""Depth under the outer surface (world units) of the by-depth figures."""
+
+
+def _by_depth(values: torch.Tensor, depth: torch.Tensor) -> dict:
+    return {name: round(float(values[(depth >= a) & (depth < b)].mean()), 2)
+            for name, (a, b) in DEPTH_BINS.items() if ((depth >= a) & (depth < b)).any()}
+
+
+def _carry_ceiling(seeds, count: int = 6000) -> None:
+    """``--carry-ceiling``: per seed, at ``count`` uniform points inside the true hair volume, the
+    angle between the true orientation there and at the outer-surface point above
+    (:func:`panohair.teachers.synthetic.truth.carried_truth_angle`), by depth; no student, no
+    strands."""
+    from panohair.teachers.synthetic.fields import SyntheticHeads
+    from panohair.teachers.synthetic.truth import carried_truth_angle
+
+    rows = []
+    for seed in seeds:
+        heads = SyntheticHeads.from_seed(seed)
+        g = torch.Generator().manual_seed(seed)
+        p = torch.rand(150 * count, 3, generator=g) - 0.5
+        with torch.no_grad():
+            head, hair = (a[0] for a in heads.sdf_parts(p[None]))
+            p = p[(hair < 0) & (head > 0)][:count]
+            depth = -heads.hair_sdf(p[None])[0]
+        a = carried_truth_angle(heads, p)
+        rows.append({"seed": seed, "points": len(p), "carried_truth_angle_deg": round(float(a.mean()), 2),
+                     "by_depth_deg": _by_depth(a, depth)})
+        print(json.dumps(rows[-1]), flush=True)
+    per_seed = np.array([r["carried_truth_angle_deg"] for r in rows])
+    print(f"the true orientation against the true one at the surface point above ({len(rows)} seeds, "
+          f"{count} points each inside the true hair volume): {per_seed.mean():.1f}° mean of the seeds' means "
+          f"(median {np.median(per_seed):.1f}°, {per_seed.min():.1f}-{per_seed.max():.1f}°; "
+          f"{(per_seed <= 15).sum()} of {len(rows)} seeds at most 15°)")
 
 
 def _field_angles(ex, volume, surface, heads, model, seed: int, count: int = 30000) -> tuple[dict, object]:
@@ -82,10 +132,7 @@ def _field_angles(ex, volume, surface, heads, model, seed: int, count: int = 300
         depth = surface(p)
     deg = {k: torch.rad2deg(torch.acos(F.cosine_similarity(v, true, dim=-1).abs().clamp(max=1))) for k, v in out.items()}
     row = {k: round(float(v.mean()), 2) for k, v in deg.items()}
-    bins = {"0-5mm": (0, 0.005), "5-15mm": (0.005, 0.015), "15-30mm": (0.015, 0.03), ">30mm": (0.03, 9.0)}
-    row["field_angle_by_depth_deg"] = {
-        name: round(float(deg["field_angle_deg"][(depth >= a) & (depth < b)].mean()), 2)
-        for name, (a, b) in bins.items() if ((depth >= a) & (depth < b)).any()}
+    row["field_angle_by_depth_deg"] = _by_depth(deg["field_angle_deg"], depth)
     return row, field
 
 
@@ -102,6 +149,8 @@ def main() -> None:
                     help="the longest strand, world units (default: MAX_LENGTH; 0.7 until stop 46)")
     ap.add_argument("--head-fit", choices=("shell", "teacher", "universal"), default="teacher",
                     help="how the head model is placed per head (HeadOptions.head_fit)")
+    ap.add_argument("--carry-ceiling", action="store_true",
+                    help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
 
     from panohair.config import HeadOptions
@@ -115,10 +164,14 @@ def main() -> None:
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import trace_strands
+    from panohair.teachers.synthetic.truth import carried_truth_angle
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.scalp import procedural_scalp
     from panohair.volume.head_fit import place_head_model
 
+    if args.carry_ceiling:
+        _carry_ceiling(parse_seeds(args.seeds))
+        return
     rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
     max_length = MAX_LENGTH if args.max_length is None else args.max_length
     if not max_length > 0.0:
@@ -150,6 +203,8 @@ def main() -> None:
         volume, surface = strand_fields(ex)
         fields, field = _field_angles(ex, volume, surface, heads, None if setup is None else setup.model, seed)
         ang, to_field = _angles(pts, rise, heads, field)
+        # the bound on any field carried from the surface, at these strands' own points
+        ceiling = carried_truth_angle(heads, _segments(pts, rise)[1])
         # the baseline: the same strands before the optimisation (the pipeline is deterministic,
         # so without its iterations it gives the strands the optimisation started from)
         grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range,
@@ -199,7 +254,8 @@ def main() -> None:
         row = {"seed": seed, "strands": len(g.points), "angle_mean_deg": round(float(ang.mean()), 2),
                "angle_before_optimisation_deg": round(float(ang_grown.mean()), 2),
                "strands_to_their_field_before_optimisation_deg": round(float(to_field_grown.mean()), 2),
-               "angle_median_deg": round(float(ang.median()), 2), **fields,
+               "angle_median_deg": round(float(ang.median()), 2),
+               "carried_truth_angle_deg": round(float(ceiling.mean()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
                "outside_true_in_head": round(in_true_head, 4),
                "outside_true_past_hair": round(1 - in_true - in_true_head, 4),
@@ -225,7 +281,9 @@ def main() -> None:
     print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
           f"of the hair's thickness, at most {max_length:g} long): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
-          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (before the optimisation "
+          f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (at the same points the "
+          f"true orientation of the surface point above, the best a field carried from the surface can do: "
+          f"{mean('carried_truth_angle_deg'):.1f}°; before the optimisation "
           f"{mean('angle_before_optimisation_deg'):.1f}°; the field they follow, inside "
           f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
           f"{mean('strands_to_their_field_deg'):.1f}°, before the optimisation "

@@ -397,3 +397,29 @@ def test_strands_start_at_given_fractions_of_the_hair_thickness():
     assert not torch.allclose(pts, other)
     with pytest.raises(ValueError, match="fractions"):
         trace_strands(h, roots, fractions=frac[:, :5])
+
+
+def test_the_carried_truth_bound_is_zero_on_the_surface_and_grows_with_depth_under_curls():
+    """carried_truth_angle: 0 at the hair's outer surface (the point above is itself); under a
+    straight style it stays small at depth; under tight curls the curl's phase below is out of
+    step with the one above, so it grows with depth."""
+    from panohair.teachers.synthetic.truth import carried_truth_angle, onto_hair_surface
+
+    def inside_points(heads, n=3000):
+        p = torch.rand(200 * n, 3, generator=torch.Generator().manual_seed(0)) - 0.5
+        with torch.no_grad():
+            head, hair = (a[0] for a in heads.sdf_parts(p[None]))
+        p = p[(hair < 0) & (head > 0)][:n]
+        return p, -heads.hair_sdf(p[None])[0].detach()
+
+    curly, straight = SyntheticHeads.from_seed(1008), SyntheticHeads.from_seed(1009)  # curl 0.97 / 0.29
+    p, depth = inside_points(curly)
+    top = onto_hair_surface(curly, p)
+    on = curly.hair_sdf(top[None])[0].abs() < 1e-4
+    assert on.float().mean() > 0.98
+    # (all but the points at the orientation's singularities, the crown whorl's axis: 0.1 %)
+    assert carried_truth_angle(curly, top[on]).quantile(0.99) < 0.5
+    a = carried_truth_angle(curly, p)
+    assert a[depth < 0.005].mean() < 15 and a[depth > 0.015].mean() > 30
+    q, _ = inside_points(straight)
+    assert carried_truth_angle(straight, q).mean() < 5

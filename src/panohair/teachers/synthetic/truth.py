@@ -24,6 +24,35 @@ TRUTH_BOUND = 0.6
 
 
 @torch.no_grad()
+def onto_hair_surface(heads: SyntheticHeads, points: torch.Tensor, steps: int = 10) -> torch.Tensor:
+    """Points (M, 3) of one head moved onto the hair's outer surface (hair_sdf = 0) by Newton
+    steps along ∇hair_sdf: the surface point each one lies under → (M, 3). (About 1 % of a tight
+    curl's points, where the hair's pieces meet in a crease, end up to a few mm short of it.)"""
+    x = points.detach().clone()
+    for _ in range(steps):
+        s, g = (a[0] for a in heads.hair_sdf_grad(x[None]))
+        # |∇| ≈ 1 nearly everywhere; the floor keeps a crease's small gradient from flinging a
+        # point that is already on the surface across the head
+        x = x - (s / g.pow(2).sum(-1).clamp_min(0.25))[:, None] * g
+    return x
+
+
+@torch.no_grad()
+def carried_truth_angle(heads: SyntheticHeads, points: torch.Tensor) -> torch.Tensor:
+    """Degrees (M,) between the true orientation at points (M, 3) inside one head's hair and the
+    true orientation at the outer-surface point above each (:func:`onto_hair_surface`).
+
+    Any orientation field carried into the volume from the hair's surface (the only place images
+    show it) gives each interior point the orientation of some surface point; this one's is the
+    exact orientation of the nearest, so the figure bounds what such a field can reach there.
+    Curls make it grow with depth: the teacher's curl phase runs along ℓ, which includes the
+    distance to the flow axis, so the curl under the surface is out of step with the one on it."""
+    o = heads.orientation(points[None])[0]
+    above = heads.orientation(onto_hair_surface(heads, points)[None])[0]
+    return torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(o, above, dim=-1).abs().clamp(max=1.0)))
+
+
+@torch.no_grad()
 def exact_grids(heads: SyntheticHeads, resolution: int, bound: float = TRUTH_BOUND,
                 chunk: int = 1 << 20) -> tuple[np.ndarray, np.ndarray]:
     """Total SDF and hair-volume SDF of one head on a resolution³ grid, indexed [x, y, z]."""
