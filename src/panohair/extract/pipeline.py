@@ -88,7 +88,7 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
 def scalp_report(scalp: ScalpModel) -> dict:
     """How the head model was placed, for report.json."""
     return {"model": scalp.name, "universal_fit": scalp.fit, "stretch": [round(a, 5) for a in scalp.stretch],
-            "shrink_under_hair": scalp.shrink, "skin_offset_mm": round(1000 * scalp.skin_offset, 2)}
+            "shrink_under_hair": scalp.shrink}
 
 
 def write_extraction(result: Extraction, out: Path) -> dict:

@@ -61,7 +61,6 @@ from scipy.spatial import cKDTree
 from panohair.errors import require
 from panohair.extract.head import HeadMesh
 from panohair.volume.scalp import ScalpModel
-from panohair.volume.skin_offset import expand_to_skin
 from panohair.volume.under_hair import fit_under_hair
 
 __all__ = ["HEAD_FITS", "SHELL_GAP", "SNAP_REACH", "ShellFit", "SurfaceFn", "fit_to_hair_shell", "place_head_model",
@@ -92,12 +91,10 @@ MIN_POINTS = 50
 
 @dataclass
 class ShellFit:
-    """axes (3,): the stretch; thickness: T (world units); skin_points (S, 3): the skin points the
-    fit read (on the teacher's surface when it was given)."""
+    """axes (3,): the stretch; thickness: T (world units)."""
 
     axes: np.ndarray
     thickness: float
-    skin_points: np.ndarray
 
 
 def _pick(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -206,7 +203,7 @@ def fit_to_hair_shell(scalp: ScalpModel, head: HeadMesh, gap: float = SHELL_GAP,
     sol = least_squares(lambda t: evaluate(t)[0], np.r_[np.ones(3), 0.02], jac=lambda t: evaluate(t)[1],
                         bounds=([lo] * 3 + [0.0], [hi] * 3 + [MAX_THICKNESS]), loss="huber",
                         f_scale=HUBER_SCALE, x_scale=np.r_[np.full(3, 0.05), 0.01])
-    fit = ShellFit(sol.x[:3].copy(), float(sol.x[3]), skin_pts)
+    fit = ShellFit(sol.x[:3].copy(), float(sol.x[3]))
     return scalp.stretched(fit.axes), fit
 
 
@@ -215,12 +212,9 @@ def place_head_model(scalp: ScalpModel, head: HeadMesh, fit: str = "shell", unde
     """The head model for one head: the universal fit, stretched to the hair's shell when ``fit``
     is "shell" (on the student's surface) or "teacher" (on ``surface``, the teacher's, which it
     then needs), then shrunk under the hair where needed (:func:`fit_under_hair`, with
-    ``under_hair`` as its keyword arguments), then — after a fit — enlarged where the skin it
-    read lies outside it (:func:`panohair.volume.skin_offset.expand_to_skin`)."""
+    ``under_hair`` as its keyword arguments)."""
     require(fit in HEAD_FITS, f"unknown head fit {fit!r}: choose one of {', '.join(HEAD_FITS)}")
     require(fit != "teacher" or surface is not None, "--head-fit teacher needs the teacher's surface (its latent)")
-    shell = None
     if fit in ("shell", "teacher"):
-        scalp, shell = fit_to_hair_shell(scalp, head, surface=surface if fit == "teacher" else None)
-    scalp = fit_under_hair(scalp, head, **(under_hair or {}))
-    return scalp if shell is None else expand_to_skin(scalp, shell.skin_points)
+        scalp, _ = fit_to_hair_shell(scalp, head, surface=surface if fit == "teacher" else None)
+    return fit_under_hair(scalp, head, **(under_hair or {}))

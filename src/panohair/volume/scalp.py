@@ -76,8 +76,7 @@ class ScalpModel:
     centre (the template origin under the universal fit), which :meth:`scaled` and
     :meth:`stretched` keep fixed; stretch: the per-axis factors :meth:`stretched` applied after
     the fit (:mod:`panohair.volume.head_fit`); shrink: the factor :meth:`scaled` applied after
-    that (1, 1, 1 and 1: the universal fit alone); skin_offset: the largest local enlargement
-    toward the visible skin (:mod:`panohair.volume.skin_offset`; 0: none).
+    that (1, 1, 1 and 1: the universal fit alone).
     """
 
     vertices: np.ndarray
@@ -90,7 +89,6 @@ class ScalpModel:
     centre: tuple[float, float, float] = UNIVERSAL_FIT[1]
     stretch: tuple[float, float, float] = (1.0, 1.0, 1.0)
     shrink: float = 1.0
-    skin_offset: float = 0.0
 
     def scaled(self, k: float) -> ScalpModel:
         """The same head scaled by k ∈ (0, 1] about :attr:`centre` (vertices and SDF alike:
