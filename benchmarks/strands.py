@@ -149,6 +149,8 @@ def main() -> None:
                     help="the longest strand, world units (default: MAX_LENGTH; 0.7 until stop 46)")
     ap.add_argument("--head-fit", choices=("shell", "teacher", "universal"), default="teacher",
                     help="how the head model is placed per head (HeadOptions.head_fit)")
+    ap.add_argument("--lift-views", type=int, default=0,
+                    help="lift the teacher's Gabor orientations from this many views onto the hair surface")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -179,7 +181,8 @@ def main() -> None:
     if not 0.0 <= rise_range[0] <= rise_range[1] <= 1.0:
         ap.error(f"--rise-range {rise_range[0]} {rise_range[1]}: need 0 <= LO <= HI <= 1")
     setup = None if args.truth_fields else setup_extraction(
-        HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint, head_fit=args.head_fit))
+        HeadOptions(resolution=args.resolution, checkpoint=args.checkpoint, head_fit=args.head_fit,
+                    lift_views=args.lift_views))
     spec = GridSpec(args.resolution, 0.75)
     rows = []
     for seed in parse_seeds(args.seeds):
@@ -266,6 +269,8 @@ def main() -> None:
                "length_ratio_median_random_depth": round(float(np.median(ratio_random[long_random])), 3),
                "length_within_20pct_random_depth": round(float((np.abs(ratio_random[long_random] - 1) <= 0.2).mean()), 3),
                "seconds": {k: round(v, 2) for k, v in g.timings.items()},
+               **({"lift_seconds": round(ex.timings["orientation_lift"], 2), "lift_seen": round(ex.head.stats["lift_seen"], 3)}
+                  if "orientation_lift" in ex.timings else {}),
                "optimisation_loss_first_last": [round(g.history[0]["loss"], 4), round(g.history[-1]["loss"], 4)]}
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -216,6 +216,10 @@ class HeadOptions:
     moved onto the teacher's own surface), shell (the same fit on the student's surface) or
     universal (the paper's universal fit alone); all are then shrunk where the hair shows the model
     too big."""
+    lift_views: int = 0
+    """Renders of the teacher whose Gabor orientation maps are lifted onto the hair surface, in place
+    of the student's orientations where a view sees a vertex with a confident angle (0: off, the
+    paper's pipeline; extract/orientation_lift.py)."""
     device: str = "cpu"
     """Torch device."""
 

@@ -44,6 +44,7 @@ def test_extract_writes_head_hair_surface_and_closed_volume(tmp_path, student_ch
     (["--depth", "-1"], "--depth"),
     (["--flame", "/nonexistent/generic_model.pkl"], "does not exist"),
     (["--flame-masks", "/nonexistent/m.pkl"], "--flame-masks needs --flame"),
+    (["--lift-views", "65"], "--lift-views 65 is out of range [0, 64]"),
     (["--head-fit", "flame"], "invalid choice 'flame' for argument '--head-fit'. Expected one of ('shell', 'teacher', 'universal')"),
 ])
 def test_extract_bad_input_is_one_line(args, fragment, tmp_path, student_checkpoint, capsys):

@@ -128,6 +128,9 @@ class ExtractionSetup:
     seconds: float
     head_fit: str = "teacher"
     under_hair: dict = field(default_factory=dict)
+    lift_views: int = 0
+    """Views of the teacher whose Gabor orientations are lifted onto the hair surface (0: none;
+    :mod:`panohair.extract.orientation_lift`)."""
 
 
 def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
@@ -140,6 +143,7 @@ def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
     spec = GridSpec(opts.resolution, 0.75)  # validates the resolution
     require(opts.depth > 0, f"--depth {opts.depth} must be positive")
     require(opts.head_fit in HEAD_FITS, f"unknown --head-fit {opts.head_fit!r}: choose one of {', '.join(HEAD_FITS)}")
+    require(0 <= opts.lift_views <= 64, f"--lift-views {opts.lift_views} is out of range [0, 64]")
     dev = resolve_device(opts.device)
     scalp = scalp_model(opts.flame, opts.flame_masks)
     model, _ = load_student(opts.checkpoint, dev)
@@ -149,7 +153,7 @@ def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
                          f"{opts.teacher} pass --checkpoint of a student trained on it")
     teacher = make_teacher(opts.teacher, opts.teacher_checkpoint, device=dev)
     return ExtractionSetup(model, teacher, scalp, spec, opts.depth, sparse, dev, time.perf_counter() - t0,
-                           opts.head_fit)
+                           opts.head_fit, lift_views=opts.lift_views)
 
 
 def extract_seed(setup: ExtractionSetup, seed: int) -> tuple[Extraction, dict]:
@@ -194,7 +198,34 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
                             head_fit=setup.head_fit, under_hair=setup.under_hair,
                             surface=teacher_surface(setup.teacher, z) if setup.head_fit == "teacher" else None)
     result.z = z
+    if setup.lift_views > 0:
+        t = time.perf_counter()
+        lift_hair_orientations(result, setup.teacher, z, setup.lift_views)
+        result.timings["orientation_lift"] = time.perf_counter() - t
     return result, {"trigrid": t_trigrid, **result.timings}
+
+
+def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int) -> dict:
+    """Replace the hair surface's orientations (and the head mesh's at those vertices) by the
+    teacher's Gabor orientations lifted from ``views`` renders of latent z (1, Z)
+    (:mod:`panohair.extract.orientation_lift`); returns the share of hair vertices a view saw."""
+    from panohair.extract.mesh import vertex_normals
+    from panohair.extract.orientation_lift import lift_from_teacher
+
+    if len(ex.hair.vertices) == 0:
+        return {"lift_seen": 0.0}
+    idx = ex.hair.vertex_index
+    normals = vertex_normals(ex.head.vertices, ex.head.faces)[idx]
+    lifted, weight = lift_from_teacher(teacher, z, torch.from_numpy(ex.hair.vertices),
+                                       torch.from_numpy(np.ascontiguousarray(normals, np.float32)),
+                                       torch.from_numpy(ex.hair.orientation), views)
+    o = lifted.cpu().numpy().astype(np.float32)
+    ex.hair.orientation = o
+    ex.head.orientation = ex.head.orientation.copy()
+    ex.head.orientation[idx] = o
+    seen = float((weight > 0).float().mean())
+    ex.head.stats["lift_seen"] = seen
+    return {"lift_seen": seen}
 
 
 def run(cfg: ExtractConfig) -> None:
