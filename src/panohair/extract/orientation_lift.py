@@ -136,7 +136,9 @@ def lift_from_teacher(teacher, z: Tensor, points: Tensor, normals: Tensor, orien
         r = teacher.render(z.expand(c.shape[0], -1), c.to(z.device), resolution=resolution, gabor=True)
         if "depth" not in r.extras:
             raise ValueError(f"teacher {getattr(teacher, 'name', teacher)!r} gives no depth map: the lift needs one")
-        parts.append((r.gabor.theta.cpu(), r.gabor.confidence.cpu(), r.hair_mask.cpu(), r.extras["depth"].cpu()))
-    theta, conf, hair, depth = (torch.cat(p) for p in zip(*parts))
+        used = r.extras.get("cameras", c)  # PanoHead's camera offset renders from shifted cameras
+        parts.append((used.cpu(), r.gabor.theta.cpu(), r.gabor.confidence.cpu(), r.hair_mask.cpu(),
+                      r.extras["depth"].cpu()))
+    cams, theta, conf, hair, depth = (torch.cat(p) for p in zip(*parts))
     return lift_orientations(points, normals, orientation, cams, theta, conf, hair, depth,
                              depth_tolerance=depth_tolerance)

@@ -23,7 +23,9 @@ class TeacherRender:
     image: (N, 3, S, S) I⁺ in [0, 1]. hair_mask, face_mask, background: (N, 1, S, S), summing to 1.
     gabor: Gabor orientation map of ``image`` (theta, confidence, … each (N, S, S)), or None.
     extras: teacher-specific maps, e.g. the synthetic teacher's exact ``depth`` (N, 1, S, S),
-    ``theta_true`` and ``theta_weight`` (N, S, S), ``surface_points`` (N, S·S, 3), ``hit`` (N, S·S).
+    ``theta_true`` and ``theta_weight`` (N, S, S), ``surface_points`` (N, S·S, 3), ``hit`` (N, S·S);
+    ``cameras`` (N, 25) where the image was rendered from other cameras than those asked for
+    (PanoHead's camera offset).
     """
 
     image: Tensor

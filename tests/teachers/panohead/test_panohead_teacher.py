@@ -116,6 +116,26 @@ def test_camera_offset_option(checkpoint):
     a, b = plain.images(z, c), moved.images(z, c)
     assert "delta_c" in b and b["delta_c"].shape == (1, 3)
     assert not torch.equal(a["image_raw"], b["image_raw"])
+    # the render says which cameras it was made from, so projections onto it (the lift) use those
+    r = moved.render(z, c, resolution=64, gabor=False)
+    assert torch.equal(r.extras["cameras"], moved.generator.offset_cameras(c, b["delta_c"]))
+    assert not torch.equal(r.extras["cameras"], c)
+    assert "cameras" not in plain.render(z, c, resolution=64, gabor=False).extras
+
+
+def test_orientation_lift_runs_on_panohead(teacher):
+    """The lift reads PanoHead's Gabor map, mask and (volume-rendered) depth map: shapes, unit
+    vectors, and the points no view sees keep the student's orientation."""
+    from panohair.extract.orientation_lift import lift_from_teacher
+
+    g = torch.Generator().manual_seed(3)
+    pts = torch.rand(50, 3, generator=g) * 0.4 - 0.2
+    nrm = F.normalize(torch.randn(50, 3, generator=g), dim=-1)
+    o = F.normalize(torch.linalg.cross(nrm, torch.randn(50, 3, generator=g), dim=-1), dim=-1)
+    lifted, weight = lift_from_teacher(teacher, _z(1), pts, nrm, o, views=3, resolution=64, batch=2)
+    assert lifted.shape == (50, 3) and weight.shape == (50,)
+    assert torch.allclose(lifted.norm(dim=-1), torch.ones(50), atol=1e-5)
+    assert torch.allclose(lifted[weight == 0], o[weight == 0], atol=1e-6)
 
 
 def test_render_without_segmenter_and_bad_inputs(checkpoint):

@@ -212,6 +212,7 @@ class PanoHeadTeacher:
             delta = self.generator.delta_c(self._check_z(z), cameras, cfg.truncation_psi, cfg.truncation_cutoff)
             cameras = self.generator.offset_cameras(cameras, delta)
             out_extra["delta_c"] = delta
+            out_extra["cameras"] = cameras  # what the image was rendered from, for projections onto it
         out = self.generator.synthesis(ws, cameras, cfg.neural_rendering_resolution, cfg.noise_mode,
                                        generator=self._rng(), chunk=cfg.chunk, trigrid=trigrid,
                                        background=bcg, force_fp32=cfg.force_fp32)
@@ -244,7 +245,7 @@ class PanoHeadTeacher:
                 "opacity": opacity,
                 "hit": (opacity > 0.5).reshape(n, -1),
                 "image_raw": ((out["image_raw"] + 1) / 2).clamp(0, 1),
-                **({"delta_c": out["delta_c"]} if "delta_c" in out else {}),
+                **{k: out[k] for k in ("delta_c", "cameras") if k in out},
             },
         )
         if gabor:
