@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
         [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
-        [--head-fit teacher|shell|universal]
+        [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
@@ -31,6 +31,12 @@ And the orientation field the strands follow (carried from the hair surface into
 against the truth at 30,000 random points inside both volumes; with a student,
 also its orientation head read at those points directly (the alternative the carrying replaces);
 and the strands' segments against that field at their midpoints (how closely growth follows it).
+
+The hair surface's own orientations against the truth at its vertices
+(``surface_orientation_angle_deg``): what the strands' field is carried from. ``--lift-views N``
+lifts the teacher's Gabor orientations onto it (:mod:`panohair.extract.orientation_lift`);
+``--true-surface-orientation`` puts the exact ones there instead, on the student's geometry: the
+most any better surface orientation can give the strands.
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
 (:data:`panohair.strands.grow.RISE_RANGE`; ``0.3 0.9`` was the default until stop 46, ``0.15 0.85``
@@ -151,6 +157,9 @@ def main() -> None:
                     help="how the head model is placed per head (HeadOptions.head_fit)")
     ap.add_argument("--lift-views", type=int, default=0,
                     help="lift the teacher's Gabor orientations from this many views onto the hair surface")
+    ap.add_argument("--true-surface-orientation", action="store_true",
+                    help="the student's geometry with the teacher's exact orientations on the hair surface "
+                         "(what any better surface orientation, the lift's included, can give)")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -174,6 +183,9 @@ def main() -> None:
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
+    if args.true_surface_orientation and (args.truth_fields or args.lift_views):
+        ap.error("--true-surface-orientation replaces the student's surface orientations: not with "
+                 "--truth-fields or --lift-views")
     rise_range = tuple(args.rise_range) if args.rise_range else RISE_RANGE
     max_length = MAX_LENGTH if args.max_length is None else args.max_length
     if not max_length > 0.0:
@@ -198,6 +210,16 @@ def main() -> None:
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
+            if args.true_surface_orientation and len(ex.hair.vertices):
+                with torch.no_grad():
+                    exact = heads.orientation(torch.from_numpy(ex.hair.vertices)[None])[0].numpy().astype(np.float32)
+                ex.hair.orientation = exact
+                ex.head.orientation = ex.head.orientation.copy()
+                ex.head.orientation[ex.hair.vertex_index] = exact
+        with torch.no_grad():
+            true_at_surface = heads.orientation(torch.from_numpy(ex.hair.vertices)[None])[0]
+        surface_angle = torch.rad2deg(torch.acos(F.cosine_similarity(
+            torch.from_numpy(ex.hair.orientation), true_at_surface, dim=-1).abs().clamp(max=1)))
         g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
@@ -258,6 +280,7 @@ def main() -> None:
                "angle_before_optimisation_deg": round(float(ang_grown.mean()), 2),
                "strands_to_their_field_before_optimisation_deg": round(float(to_field_grown.mean()), 2),
                "angle_median_deg": round(float(ang.median()), 2),
+               "surface_orientation_angle_deg": round(float(surface_angle.mean()), 2),
                "carried_truth_angle_deg": round(float(ceiling.mean()), 2), **fields,
                "inside_extracted": round(in_extracted, 4), "inside_true": round(in_true, 4),
                "outside_true_in_head": round(in_true_head, 4),
@@ -292,7 +315,8 @@ def main() -> None:
           f"{mean('angle_before_optimisation_deg'):.1f}°; the field they follow, inside "
           f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
           f"{mean('strands_to_their_field_deg'):.1f}°, before the optimisation "
-          f"{mean('strands_to_their_field_before_optimisation_deg'):.1f}°); points inside the extracted "
+          f"{mean('strands_to_their_field_before_optimisation_deg'):.1f}°; the hair surface's orientations, "
+          f"which that field is carried from: {mean('surface_orientation_angle_deg'):.1f}°); points inside the extracted "
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} % "
           f"(outside it: {100 * mean('outside_true_in_head'):.1f} % inside the true head, "
           f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "

@@ -78,3 +78,30 @@ def test_an_sdf_surface_is_minus_the_sdf():
     p = np.random.default_rng(1).uniform(-0.5, 0.5, (100, 3)).astype(np.float32)
     got = sdf_surface(lambda q: torch.linalg.vector_norm(q, dim=-1) - 0.3)(p)
     np.testing.assert_allclose(got, 0.3 - np.linalg.norm(p, axis=1), atol=1e-6)
+
+
+def test_lift_views_replace_the_hair_surface_orientations_where_seen(tmp_path, student_checkpoint, monkeypatch):
+    """--lift-views: the seen hair vertices get the lifted orientations, on the hair surface and on
+    the head mesh alike; the unseen ones keep the student's; the report says how many were seen."""
+    import dataclasses
+
+    from panohair.config import HeadOptions
+    from panohair.extract.pipeline import extract_seed, setup_extraction, write_extraction
+
+    setup = dataclasses.replace(setup_extraction(HeadOptions(resolution=64, checkpoint=str(student_checkpoint),
+                                                             lift_views=2)), lift_resolution=128)
+    lifted, timings = extract_seed(setup, 3)
+    plain, _ = extract_seed(dataclasses.replace(setup, lift_views=0), 3)
+    assert np.array_equal(lifted.hair.vertices, plain.hair.vertices)
+    changed = np.abs(lifted.hair.orientation - plain.hair.orientation).max(1) > 1e-5
+    seen = lifted.head.stats["lift_seen"]
+    assert 0 < seen < 1 and changed.mean() == pytest.approx(seen, abs=2 / len(changed))
+    assert np.allclose(np.linalg.norm(lifted.hair.orientation, axis=1), 1.0, atol=1e-4)
+    idx = lifted.hair.vertex_index
+    assert np.array_equal(lifted.head.orientation[idx], lifted.hair.orientation)
+    rest = np.setdiff1d(np.arange(len(plain.head.vertices)), idx)
+    assert np.array_equal(lifted.head.orientation[rest], plain.head.orientation[rest])
+    assert "orientation_lift" in timings and "lift_seen" not in plain.head.stats
+    counts = write_extraction(lifted, tmp_path / "ex")
+    assert counts["hair_surface"]["lifted_share"] == pytest.approx(seen, abs=1e-4)
+    assert "lifted_share" not in write_extraction(plain, tmp_path / "plain")["hair_surface"]

@@ -27,7 +27,8 @@ from panohair.errors import InputError, require
 from panohair.extract.grid import GridSpec
 from panohair.extract.hair_surface import HairSurface, hair_surface
 from panohair.extract.head import HeadMesh, extract_head
-from panohair.extract.mesh import is_manifold, is_watertight
+from panohair.extract.mesh import is_manifold, is_watertight, vertex_normals
+from panohair.extract.orientation_lift import LIFT_RESOLUTION, lift_from_teacher
 from panohair.io.atomic import ensure_dir, write_text
 from panohair.io.meshes import write_ply
 from panohair.progress import progress_bar
@@ -104,7 +105,9 @@ def write_extraction(result: Extraction, out: Path) -> dict:
     return {
         "head": {"vertices": len(head.vertices), "faces": len(head.faces),
                  "hair_vertices": int((head.hair >= 0.5).sum())},
-        "hair_surface": {"vertices": len(hair.vertices), "faces": len(hair.faces)},
+        "hair_surface": {"vertices": len(hair.vertices), "faces": len(hair.faces),
+                         # the share of its vertices whose orientation the lift (--lift-views) replaced
+                         **({"lifted_share": round(head.stats["lift_seen"], 4)} if "lift_seen" in head.stats else {})},
         "hair_volume": {"vertices": len(vol.vertices), "faces": len(vol.faces),
                         "watertight": bool(len(vol.faces) and is_watertight(vol.faces)),
                         "manifold": bool(len(vol.faces) and is_manifold(vol.faces, len(vol.vertices))),
@@ -131,6 +134,8 @@ class ExtractionSetup:
     lift_views: int = 0
     """Views of the teacher whose Gabor orientations are lifted onto the hair surface (0: none;
     :mod:`panohair.extract.orientation_lift`)."""
+    lift_resolution: int = LIFT_RESOLUTION
+    """Their render size (the Gabor filter is tuned to 512²; tests use less)."""
 
 
 def setup_extraction(opts: HeadOptions, sparse: bool = True) -> ExtractionSetup:
@@ -200,25 +205,23 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     result.z = z
     if setup.lift_views > 0:
         t = time.perf_counter()
-        lift_hair_orientations(result, setup.teacher, z, setup.lift_views)
+        lift_hair_orientations(result, setup.teacher, z, setup.lift_views, setup.lift_resolution)
         result.timings["orientation_lift"] = time.perf_counter() - t
     return result, {"trigrid": t_trigrid, **result.timings}
 
 
-def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int) -> dict:
+def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int, resolution: int = LIFT_RESOLUTION) -> dict:
     """Replace the hair surface's orientations (and the head mesh's at those vertices) by the
     teacher's Gabor orientations lifted from ``views`` renders of latent z (1, Z)
     (:mod:`panohair.extract.orientation_lift`); returns the share of hair vertices a view saw."""
-    from panohair.extract.mesh import vertex_normals
-    from panohair.extract.orientation_lift import lift_from_teacher
-
     if len(ex.hair.vertices) == 0:
+        ex.head.stats["lift_seen"] = 0.0
         return {"lift_seen": 0.0}
     idx = ex.hair.vertex_index
     normals = vertex_normals(ex.head.vertices, ex.head.faces)[idx]
     lifted, weight = lift_from_teacher(teacher, z, torch.from_numpy(ex.hair.vertices),
                                        torch.from_numpy(np.ascontiguousarray(normals, np.float32)),
-                                       torch.from_numpy(ex.hair.orientation), views)
+                                       torch.from_numpy(ex.hair.orientation), views, resolution=resolution)
     o = lifted.cpu().numpy().astype(np.float32)
     ex.hair.orientation = o
     ex.head.orientation = ex.head.orientation.copy()
