@@ -210,13 +210,14 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     return result, {"trigrid": t_trigrid, **result.timings}
 
 
-def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int, resolution: int = LIFT_RESOLUTION) -> dict:
+def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int, resolution: int = LIFT_RESOLUTION) -> np.ndarray:
     """Replace the hair surface's orientations (and the head mesh's at those vertices) by the
     teacher's Gabor orientations lifted from ``views`` renders of latent z (1, Z)
-    (:mod:`panohair.extract.orientation_lift`); returns the share of hair vertices a view saw."""
+    (:mod:`panohair.extract.orientation_lift`); returns the views' total weight per hair vertex
+    (H,) (0: no view saw it, its orientation kept); ``ex.head.stats["lift_seen"]``: the share seen."""
     if len(ex.hair.vertices) == 0:
         ex.head.stats["lift_seen"] = 0.0
-        return {"lift_seen": 0.0}
+        return np.zeros(0, np.float32)
     idx = ex.hair.vertex_index
     normals = vertex_normals(ex.head.vertices, ex.head.faces)[idx]
     lifted, weight = lift_from_teacher(teacher, z, torch.from_numpy(ex.hair.vertices),
@@ -226,9 +227,8 @@ def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int, resol
     ex.hair.orientation = o
     ex.head.orientation = ex.head.orientation.copy()
     ex.head.orientation[idx] = o
-    seen = float((weight > 0).float().mean())
-    ex.head.stats["lift_seen"] = seen
-    return {"lift_seen": seen}
+    ex.head.stats["lift_seen"] = float((weight > 0).float().mean())
+    return weight.cpu().numpy()
 
 
 def run(cfg: ExtractConfig) -> None:
