@@ -18,11 +18,6 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
-
-
-def _angles(o: np.ndarray, t: torch.Tensor) -> torch.Tensor:
-    return torch.rad2deg(torch.acos(F.cosine_similarity(torch.from_numpy(o), t, dim=-1).abs().clamp(max=1)))
 
 
 def main() -> None:
@@ -35,6 +30,7 @@ def main() -> None:
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
+    from panohair.eval.metrics import angle3d_per_point_deg
     from panohair.extract.pipeline import extract_seed, lift_hair_orientations, setup_extraction
     from panohair.teachers.synthetic.fields import SyntheticHeads
 
@@ -46,11 +42,11 @@ def main() -> None:
         ex, _ = extract_seed(setup, seed)
         with torch.no_grad():
             truth = SyntheticHeads.from_seed(seed).orientation(torch.from_numpy(ex.hair.vertices)[None])[0]
-        before = _angles(ex.hair.orientation, truth)
+        before, _ = angle3d_per_point_deg(torch.from_numpy(ex.hair.orientation), truth)
         t0 = time.perf_counter()
         seen = torch.from_numpy(lift_hair_orientations(ex, setup.teacher, ex.z, args.views) > 0)
         seconds = time.perf_counter() - t0
-        after = _angles(ex.hair.orientation, truth)
+        after, _ = angle3d_per_point_deg(torch.from_numpy(ex.hair.orientation), truth)
         row = {"seed": seed, "vertices": len(before), "student_deg": round(float(before.mean()), 2),
                "lifted_deg": round(float(after.mean()), 2), "seen": round(ex.head.stats["lift_seen"], 3),
                "student_at_seen_deg": round(float(before[seen].mean()), 2) if seen.any() else None,

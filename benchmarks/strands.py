@@ -166,6 +166,7 @@ def main() -> None:
 
     from panohair.config import HeadOptions
     from panohair.eval.evaluate import parse_seeds
+    from panohair.eval.metrics import angle3d_per_point_deg
     from panohair.extract.grid import GridSpec, sparse_sdf_box
     from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
@@ -210,16 +211,11 @@ def main() -> None:
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
-            if args.true_surface_orientation and len(ex.hair.vertices):
-                with torch.no_grad():
-                    exact = heads.orientation(torch.from_numpy(ex.hair.vertices)[None])[0].numpy().astype(np.float32)
-                ex.hair.orientation = exact
-                ex.head.orientation = ex.head.orientation.copy()
-                ex.head.orientation[ex.hair.vertex_index] = exact
         with torch.no_grad():
             true_at_surface = heads.orientation(torch.from_numpy(ex.hair.vertices)[None])[0]
-        surface_angle = torch.rad2deg(torch.acos(F.cosine_similarity(
-            torch.from_numpy(ex.hair.orientation), true_at_surface, dim=-1).abs().clamp(max=1)))
+        if args.true_surface_orientation:
+            ex.set_hair_orientation(true_at_surface.numpy())
+        surface_angle, _ = angle3d_per_point_deg(torch.from_numpy(ex.hair.orientation), true_at_surface)
         g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)

@@ -57,6 +57,14 @@ class Extraction:
     z: Tensor | None = None
     """The latent (1, 512), when known."""
 
+    def set_hair_orientation(self, orientation: np.ndarray) -> None:
+        """New orientations (H, 3) for the hair surface's vertices, on the hair surface and on the
+        head mesh at the same vertices alike (both are written, and the strands read the former)."""
+        o = np.ascontiguousarray(orientation, np.float32)
+        self.hair.orientation = o
+        self.head.orientation = self.head.orientation.copy()  # the caller's arrays stay as they were
+        self.head.orientation[self.hair.vertex_index] = o
+
 
 def scalp_model(flame: Path | None = None, flame_masks: Path | None = None) -> ScalpModel:
     """The procedural scalp, or the user's FLAME file (with its masks file when given)."""
@@ -223,10 +231,7 @@ def lift_hair_orientations(ex: Extraction, teacher, z: Tensor, views: int, resol
     lifted, weight = lift_from_teacher(teacher, z, torch.from_numpy(ex.hair.vertices),
                                        torch.from_numpy(np.ascontiguousarray(normals, np.float32)),
                                        torch.from_numpy(ex.hair.orientation), views, resolution=resolution)
-    o = lifted.cpu().numpy().astype(np.float32)
-    ex.hair.orientation = o
-    ex.head.orientation = ex.head.orientation.copy()
-    ex.head.orientation[idx] = o
+    ex.set_hair_orientation(lifted.cpu().numpy())
     ex.head.stats["lift_seen"] = float((weight > 0).float().mean())
     return weight.cpu().numpy()
 

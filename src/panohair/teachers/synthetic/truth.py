@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from panohair.eval.metrics import angle3d_per_point_deg
 from panohair.extract.mesh import grid_axis, marching_cubes
 from panohair.io.atomic import ensure_dir, write_bytes
 from panohair.io.meshes import write_ply
@@ -49,7 +50,7 @@ def carried_truth_angle(heads: SyntheticHeads, points: torch.Tensor) -> torch.Te
     distance to the flow axis, so the curl under the surface is out of step with the one on it."""
     o = heads.orientation(points[None])[0]
     above = heads.orientation(onto_hair_surface(heads, points)[None])[0]
-    return torch.rad2deg(torch.acos(torch.nn.functional.cosine_similarity(o, above, dim=-1).abs().clamp(max=1.0)))
+    return angle3d_per_point_deg(o, above)[0].to(points.dtype)
 
 
 @torch.no_grad()
