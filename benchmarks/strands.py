@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
         [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
         [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
+        [--true-hair-labels]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
@@ -36,7 +37,10 @@ The hair surface's own orientations against the truth at its vertices
 (``surface_orientation_angle_deg``): what the strands' field is carried from. ``--lift-views N``
 lifts the teacher's Gabor orientations onto it (:mod:`panohair.extract.orientation_lift`);
 ``--true-surface-orientation`` puts the exact ones there instead, on the student's geometry: the
-most any better surface orientation can give the strands.
+most any better surface orientation can give the strands. ``--true-hair-labels`` gives the
+student's head mesh the teacher's exact hair labels at its vertices, then places the head model
+and closes the hair volume again from them: what any better hair label can give (the strands
+crossing the head pass through the teacher's ears, which the student labels hair).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
 (:data:`panohair.strands.grow.RISE_RANGE`; ``0.3 0.9`` was the default until stop 46, ``0.15 0.85``
@@ -53,6 +57,7 @@ follow) of the same strands before it, grown again from the same roots.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
@@ -160,6 +165,9 @@ def main() -> None:
     ap.add_argument("--true-surface-orientation", action="store_true",
                     help="the student's geometry with the teacher's exact orientations on the hair surface "
                          "(what any better surface orientation, the lift's included, can give)")
+    ap.add_argument("--true-hair-labels", action="store_true",
+                    help="the student's geometry with the teacher's exact hair labels at its vertices, "
+                         "the head model and the hair volume placed again from them")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -171,7 +179,8 @@ def main() -> None:
     from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
-    from panohair.extract.pipeline import Extraction, extract_seed, sdf_surface, setup_extraction
+    from panohair.extract.pipeline import (Extraction, extract_seed, extraction_from_head, sdf_surface,
+                                           setup_extraction, teacher_surface)
     from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
@@ -184,6 +193,9 @@ def main() -> None:
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
+    if args.true_hair_labels and (args.truth_fields or args.lift_views):
+        ap.error("--true-hair-labels replaces the student's hair labels and builds its hair surface again: "
+                 "not with --truth-fields or --lift-views")
     if args.true_surface_orientation and (args.truth_fields or args.lift_views):
         ap.error("--true-surface-orientation replaces the student's surface orientations: not with "
                  "--truth-fields or --lift-views")
@@ -211,6 +223,15 @@ def main() -> None:
             ex = Extraction(head, hair_surface(v, f, lab, ori), hair_volume(head, scalp), scalp)
         else:
             ex, _ = extract_seed(setup, seed)
+            if args.true_hair_labels:
+                with torch.no_grad():
+                    labels = heads.hair_label(torch.from_numpy(ex.head.vertices)[None])[0].numpy()
+                head = dataclasses.replace(ex.head, hair=labels.astype(np.float32))
+                relabelled = extraction_from_head(
+                    head, setup.scalp, depth=setup.depth, head_fit=setup.head_fit, under_hair=setup.under_hair,
+                    surface=teacher_surface(setup.teacher, ex.z) if setup.head_fit == "teacher" else None)
+                relabelled.trigrid, relabelled.z = ex.trigrid, ex.z
+                ex = relabelled
         with torch.no_grad():
             true_at_surface = heads.orientation(torch.from_numpy(ex.hair.vertices)[None])[0]
         if args.true_surface_orientation:

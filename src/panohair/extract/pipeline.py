@@ -37,7 +37,7 @@ from panohair.volume.hair_volume import HairVolume, hair_volume
 from panohair.volume.head_fit import HEAD_FITS, SurfaceFn, place_head_model
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
 
-__all__ = ["Extraction", "extract_latent", "run", "scalp_model", "scalp_report", "sdf_surface", "teacher_surface",
+__all__ = ["Extraction", "extract_latent", "extraction_from_head", "run", "scalp_model", "scalp_report", "sdf_surface", "teacher_surface",
            "write_extraction"]
 
 COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
@@ -78,10 +78,22 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     """All extraction stages for one tri-grid (1, 3, C, D, H, W); ``head_fit``, ``under_hair``
     and ``surface`` (the teacher's, :func:`teacher_surface`): how :func:`place_head_model` places
     the head model."""
-    timings: dict[str, float] = {}
     head = extract_head(model, trigrid, spec, sparse=sparse, progress=progress)
-    timings.update({"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
-                    "vertex_attributes": head.stats["attributes_seconds"]})
+    timings = {"sdf_grid": head.stats["grid_seconds"], "marching_cubes": head.stats["marching_cubes_seconds"],
+               "vertex_attributes": head.stats["attributes_seconds"]}
+    result = extraction_from_head(head, scalp, depth=depth, head_fit=head_fit, under_hair=under_hair,
+                                  surface=surface)
+    result.timings = {**timings, **result.timings}
+    result.trigrid = trigrid
+    return result
+
+
+def extraction_from_head(head: HeadMesh, scalp: ScalpModel, depth: float = 0.08, head_fit: str = "shell",
+                         under_hair: dict | None = None, surface: SurfaceFn | None = None) -> Extraction:
+    """The stages after the head mesh: its hair surface, the head model ``scalp`` placed under it
+    (:func:`place_head_model`) and the closed hair volume. ``extract_latent`` runs them; so does
+    anything that changes the head mesh's hair labels afterwards (the labels decide all three)."""
+    timings: dict[str, float] = {}
     t = time.perf_counter()
     hair = hair_surface(head.vertices, head.faces, head.hair, head.orientation)
     timings["hair_surface"] = time.perf_counter() - t
@@ -91,7 +103,7 @@ def extract_latent(model: Student, trigrid: Tensor, scalp: ScalpModel, spec: Gri
     t = time.perf_counter()
     volume = hair_volume(head, scalp, depth=depth)
     timings["hair_volume"] = time.perf_counter() - t
-    return Extraction(head, hair, volume, scalp, timings, trigrid=trigrid)
+    return Extraction(head, hair, volume, scalp, timings)
 
 
 def scalp_report(scalp: ScalpModel) -> dict:
