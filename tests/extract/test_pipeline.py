@@ -105,3 +105,28 @@ def test_lift_views_replace_the_hair_surface_orientations_where_seen(tmp_path, s
     counts = write_extraction(lifted, tmp_path / "ex")
     assert counts["hair_surface"]["lifted_share"] == pytest.approx(seen, abs=1e-4)
     assert "lifted_share" not in write_extraction(plain, tmp_path / "plain")["hair_surface"]
+
+
+def test_extraction_from_head_rebuilds_what_the_labels_decide(student_checkpoint):
+    """The stages after the head mesh, run again: the same labels give the same hair surface and
+    volume; relabelling the upper half of the hair as skin shrinks both to the rest."""
+    import dataclasses
+
+    from panohair.config import HeadOptions
+    from panohair.extract.pipeline import extract_seed, extraction_from_head, setup_extraction
+
+    setup = setup_extraction(HeadOptions(resolution=64, checkpoint=str(student_checkpoint), head_fit="shell"))
+    ex, _ = extract_seed(setup, 3)
+    again = extraction_from_head(ex.head, setup.scalp, depth=setup.depth, head_fit="shell")
+    assert np.array_equal(again.hair.vertices, ex.hair.vertices)
+    assert np.array_equal(again.volume.field, ex.volume.field)
+    assert {"hair_surface", "scalp_fit", "hair_volume"} <= set(again.timings)
+    upper = ex.head.vertices[:, 1] > np.median(ex.head.vertices[:, 1])
+    labels = np.where(upper, 0.0, ex.head.hair).astype(np.float32)
+    cut = extraction_from_head(dataclasses.replace(ex.head, hair=labels), setup.scalp, depth=setup.depth,
+                               head_fit="shell")
+    assert 0 < len(cut.hair.vertices) < len(ex.hair.vertices)
+    # the hair surface keeps the faces that touch a hair vertex: at most one voxel above the cut
+    assert cut.hair.vertices[:, 1].max() <= np.median(ex.head.vertices[:, 1]) + 1.01 * ex.head.spec.spacing
+    assert ex.hair.vertices[:, 1].max() > np.median(ex.head.vertices[:, 1]) + 2 * ex.head.spec.spacing
+    assert 0 < cut.volume.occupancy().sum() < ex.volume.occupancy().sum()
