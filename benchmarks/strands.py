@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
         [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
         [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
-        [--true-hair-labels]
+        [--true-hair-labels] [--max-divert DEG]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
@@ -41,6 +41,14 @@ most any better surface orientation can give the strands. ``--true-hair-labels``
 student's head mesh the teacher's exact hair labels at its vertices, then places the head model
 and closes the hair volume again from them: what any better hair label can give (the strands
 crossing the head pass through the teacher's ears, which the student labels hair).
+
+Where the lengths differ (per row): what ended the true strands (``true_stop_share``, over
+:data:`panohair.teachers.synthetic.strands.STOP_REASONS`) and our length ratio for each such end
+(``length_ratio_median_by_true_stop``), and the median path length over the distance from end to
+end of ours (past the rise) and of the true strands (``tortuosity_ours_true``): a surplus of
+length with the same ends is a longer path, not a later stop. ``--max-divert DEG`` stops a strand
+where keeping its depth would turn a step further than DEG from the field (the teacher's tracer
+stops at 25°; :func:`panohair.strands.grow.grow_strands`).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
 (:data:`panohair.strands.grow.RISE_RANGE`; ``0.3 0.9`` was the default until stop 46, ``0.15 0.85``
@@ -168,6 +176,8 @@ def main() -> None:
     ap.add_argument("--true-hair-labels", action="store_true",
                     help="the student's geometry with the teacher's exact hair labels at its vertices, "
                          "the head model and the hair volume placed again from them")
+    ap.add_argument("--max-divert", type=float, default=None, metavar="DEG",
+                    help="stop a strand where keeping its depth turns a step more than DEG from the field")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -184,7 +194,7 @@ def main() -> None:
     from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
-    from panohair.teachers.synthetic.strands import trace_strands
+    from panohair.teachers.synthetic.strands import STOP_REASONS, trace_strands
     from panohair.teachers.synthetic.truth import carried_truth_angle
     from panohair.volume.hair_volume import hair_volume
     from panohair.volume.scalp import procedural_scalp
@@ -193,6 +203,8 @@ def main() -> None:
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
+    if args.max_divert is not None and not 0.0 < args.max_divert < 180.0:
+        ap.error(f"--max-divert {args.max_divert}: need an angle between 0 and 180 degrees")
     if args.true_hair_labels and (args.truth_fields or args.lift_views):
         ap.error("--true-hair-labels replaces the student's hair labels and builds its hair surface again: "
                  "not with --truth-fields or --lift-views")
@@ -237,7 +249,8 @@ def main() -> None:
         if args.true_surface_orientation:
             ex.set_hair_orientation(true_at_surface.numpy())
         surface_angle, _ = angle3d_per_point_deg(torch.from_numpy(ex.hair.orientation), true_at_surface)
-        g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length)
+        g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length,
+                                 max_divert=args.max_divert)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
@@ -250,7 +263,7 @@ def main() -> None:
         # the baseline: the same strands before the optimisation (the pipeline is deterministic,
         # so without its iterations it gives the strands the optimisation started from)
         grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range,
-                                     max_length=max_length)
+                                     max_length=max_length, max_divert=args.max_divert)
         ang_grown, to_field_grown = _angles(torch.from_numpy(grown.points), rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)
@@ -287,9 +300,23 @@ def main() -> None:
         ours = torch.from_numpy(g.lengths) - rise
         thick = hair_thickness(volume, torch.from_numpy(g.roots.positions), torch.from_numpy(g.roots.normals))
         frac = (rise / thick.clamp_min(1e-6)).clamp(0.0, 1.0)
-        _, true_len = trace_strands(heads, roots, n_points=100, fractions=frac[None])
+        true_pts, true_len, true_stop = trace_strands(heads, roots, n_points=100, fractions=frac[None], reasons=True)
         ratio = (ours / true_len[0].clamp_min(1e-6)).numpy()
         long_enough = true_len[0].numpy() > 0.02
+        stop = true_stop[0].numpy()
+        stop_share = {name: round(float((stop[long_enough] == i).mean()), 3) for i, name in enumerate(STOP_REASONS)
+                      if (stop[long_enough] == i).any()}
+        ratio_by_stop = {name: round(float(np.median(ratio[long_enough & (stop == i)])), 3)
+                         for i, name in enumerate(STOP_REASONS) if (long_enough & (stop == i)).mean() >= 0.05}
+        # path length over the distance from end to end: ours from the end of the rise
+        start = pts[torch.arange(len(pts)), torch.searchsorted(
+            torch.cumsum(torch.cat([torch.zeros(len(pts), 1), (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)], 1), 1),
+            rise[:, None]).squeeze(1).clamp(max=pts.shape[1] - 1)]
+        ours_span = (pts[:, -1] - start).norm(dim=-1)
+        true_span = (true_pts[0, :, -1] - true_pts[0, :, 0]).norm(dim=-1)
+        both = long_enough & (ours_span.numpy() > 0.01) & (true_span.numpy() > 0.01)
+        tortuosity = [round(float(np.median((ours / ours_span.clamp_min(1e-6)).numpy()[both])), 3),
+                      round(float(np.median((true_len[0] / true_span.clamp_min(1e-6)).numpy()[both])), 3)]
         _, true_len_random = trace_strands(heads, roots, n_points=100)
         ratio_random = (ours / true_len_random[0].clamp_min(1e-6)).numpy()
         long_random = true_len_random[0].numpy() > 0.02
@@ -306,6 +333,8 @@ def main() -> None:
                "crossing_points_head_model_sdf_mm": model_at_deep, "crossing_points": deep_where,
                "length_ratio_median": round(float(np.median(ratio[long_enough])), 3),
                "length_within_20pct": round(float((np.abs(ratio[long_enough] - 1) <= 0.2).mean()), 3),
+               "true_stop_share": stop_share, "length_ratio_median_by_true_stop": ratio_by_stop,
+               "tortuosity_ours_true": tortuosity,
                "length_ratio_median_random_depth": round(float(np.median(ratio_random[long_random])), 3),
                "length_within_20pct_random_depth": round(float((np.abs(ratio_random[long_random] - 1) <= 0.2).mean()), 3),
                "seconds": {k: round(v, 2) for k, v in g.timings.items()},

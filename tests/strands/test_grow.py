@@ -199,3 +199,20 @@ def test_max_length_caps_the_strands(scene):
     past_rise = (capped - rise).numpy()
     assert past_rise.max() <= 0.02 + 2 * 0.002 + 1e-6  # within two steps (the last one, resampled)
     assert (free.numpy() - rise.numpy() > 0.03).mean() > 0.5  # uncapped, most run on
+
+
+def test_max_divert_ends_strands_where_keeping_their_depth_turns_them(scene):
+    # On the cap the meridians run along the layers, so keeping a depth hardly turns a step; near
+    # the cap's rim the layer bends into the edge. A limit ends strands there (and only shortens:
+    # each strand is a prefix of the one grown without it); none at all ends none.
+    roots = scene["roots"]
+    r, n = torch.from_numpy(roots.positions[:300]), torch.from_numpy(roots.normals[:300])
+    args = (r, n, scene["field"], scene["orient"], scene["surface"])
+    pts, free, rise = grow_strands(*args)
+    same, again, _ = grow_strands(*args, max_divert=None)
+    assert torch.equal(pts, same) and torch.equal(free, again)
+    _, tight, _ = grow_strands(*args, max_divert=1.0)
+    _, loose, _ = grow_strands(*args, max_divert=89.0)
+    assert (tight <= free + 1e-5).all() and (loose <= free + 1e-5).all()
+    assert (tight < free - 0.01).float().mean() > 0.1  # a 1° limit ends many strands early
+    assert (loose < free - 0.01).float().mean() < (tight < free - 0.01).float().mean()

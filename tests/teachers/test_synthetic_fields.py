@@ -423,3 +423,27 @@ def test_the_carried_truth_bound_is_zero_on_the_surface_and_grows_with_depth_und
     assert a[depth < 0.005].mean() < 15 and a[depth > 0.015].mean() > 30
     q, _ = inside_points(straight)
     assert carried_truth_angle(straight, q).mean() < 5
+
+
+def test_true_strands_say_what_ended_them():
+    from panohair.teachers.synthetic.strands import STOP_REASONS
+
+    h = SyntheticHeads.from_seed([4])  # long straight hair: most strands run to the hair's end
+    roots = sample_scalp_roots(h, 60, torch.Generator().manual_seed(2))
+    pts, lengths, reason = trace_strands(h, roots, n_points=20, step=0.004, max_length=0.3, reasons=True)
+    plain_pts, plain_lengths = trace_strands(h, roots, n_points=20, step=0.004, max_length=0.3)
+    assert torch.equal(pts, plain_pts) and torch.equal(lengths, plain_lengths)  # the same strands
+    assert reason.shape == (1, 60) and reason.dtype == torch.int64
+    capped = reason == STOP_REASONS.index("max_length")
+    # a strand still growing at the cap is (to a step) max_length long; one that stopped is shorter
+    assert capped.any() and (lengths[capped] > 0.3 - 0.004).all()
+    assert (lengths[~capped] < 0.3 - 0.004 + 1e-6).all()
+    # a shorter cap: the strands that ran past it before are now capped there, the others end as before
+    _, _, short = trace_strands(h, roots, n_points=5, step=0.004, max_length=0.1, reasons=True)
+    longer = lengths > 0.1 + 0.004
+    assert longer.any() and (short[longer] == STOP_REASONS.index("max_length")).all()
+    assert torch.equal(short[lengths < 0.1 - 0.004], reason[lengths < 0.1 - 0.004])
+    # a start outside the hair (a fraction past its thickness) never grows
+    _, start_len, outside = trace_strands(h, roots[:, :3], n_points=5, step=0.004, max_length=0.1,
+                                          fractions=torch.full((1, 3), 1.5), reasons=True)
+    assert (outside == STOP_REASONS.index("start_outside")).all() and (start_len == 0).all()

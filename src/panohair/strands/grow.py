@@ -64,7 +64,9 @@ def growth_hint(points: Tensor, crown_axis_origin=(0.0, 0.05, -0.02)) -> Tensor:
 
 def resample_polylines(poly: Tensor, n_points: int) -> tuple[Tensor, Tensor]:
     """Equal-arclength resampling: poly (..., S, 3) (repeated tail points allowed) →
-    ((..., n_points, 3), lengths (...))."""
+    ((..., n_points, 3), lengths (...)); a single point (S = 1) is a strand of length 0."""
+    if poly.shape[-2] < 2:
+        poly = torch.cat((poly, poly), -2)
     seg = (poly[..., 1:, :] - poly[..., :-1, :]).norm(dim=-1)
     cum = torch.cat((torch.zeros_like(seg[..., :1]), torch.cumsum(seg, -1)), -1)
     length = cum[..., -1]
@@ -98,7 +100,8 @@ def hair_thickness(volume: GridField, roots: Tensor, normals: Tensor, reach: flo
 def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation: OrientationField,
                  surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
                  max_length: float = MAX_LENGTH, rise_range: tuple[float, float] = RISE_RANGE,
-                 min_progress: float = 0.5, seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
+                 min_progress: float = 0.5, seed: int = 0,
+                 max_divert: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), their lengths
     (R,) and the length of their first part (R,), the rise from the scalp along the normal (the
     hair-like part, which follows the field, starts there).
@@ -108,7 +111,10 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     that distance to the outer surface (``surface``: the unsigned distance to the head-and-hair
     surface; one Newton step per step) while it follows the field. Without ``surface`` it keeps
     its start height only through the volume's pull-back. ``min_progress``: the share of a step a
-    pulled-back point must still advance for the strand to go on.
+    pulled-back point must still advance for the strand to go on. ``max_divert`` (degrees; None:
+    never): also stop a strand where keeping its depth turns the step further than this from the
+    field, as the synthetic teacher's tracer does at 25° (stop 49, not kept: at 25° and 40° the
+    lengths on the exact fields of seeds 1000–1002 moved by −1.6 and +1.0 points, README).
     """
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)
@@ -140,6 +146,8 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
             # a Newton step there jumps, so the strand keeps its heading instead
             fix = torch.where(g2 > RIDGE_GRADIENT ** 2, d / g2.clamp_min(1e-6), torch.zeros_like(d))
             nxt = nxt - fix[:, None] * grad
+        diverted = (F.cosine_similarity(nxt - pa, d2, dim=-1) < math.cos(math.radians(max_divert))
+                    if max_divert is not None else None)
         gv = volume(nxt)
         out = gv > 0
         if out.any():
@@ -151,6 +159,8 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
         advance = (moved * ha).sum(-1)
         turned = F.cosine_similarity(moved, ha, dim=-1) < math.cos(math.radians(60.0))
         stop = (volume(nxt) > 0) | (advance < min_progress * step) | turned
+        if diverted is not None:
+            stop = stop | diverted
         keep = ~stop
         p[idx] = torch.where(keep[:, None], nxt, pa)
         heading[idx] = torch.where(keep[:, None], F.normalize(moved, dim=-1), ha)

@@ -17,6 +17,7 @@
   - it turns by more than 60° in one step (the crown whorl), or the re-projection diverts a step by
     more than 25° or halves it (the sharp corner where a deep level set meets a cut).
 
+  With ``reasons=True`` it also says, per strand, which of these ended it (:data:`STOP_REASONS`).
   Each polyline is then resampled to ``n_points`` points at equal arclength. Everything is
   vectorised over heads and strands; the only loop is over steps, and each step evaluates only
   the strands still growing.
@@ -35,6 +36,13 @@ import torch
 
 from panohair.strands.grow import resample_polylines
 from panohair.teachers.synthetic.fields import CRANIUM_CENTRE, SyntheticHeads
+
+
+STOP_REASONS = ("max_length", "turn", "corner", "head", "left_hair", "level_drift", "cut", "box", "start_outside")
+"""What ended a true strand (:func:`trace_strands` with ``reasons=True`` gives the index): it reached
+``max_length``; it turned by more than 60° in a step; the re-projection diverted or halved a step (a
+corner of its level set); it entered the head; it left the hair; it drifted off its level; a cut
+began to bound its level set (the end of the hair); it left the box; it started outside the hair."""
 
 
 def _newton_to_surface(fn_grad, p: torch.Tensor, steps: int) -> torch.Tensor:
@@ -99,7 +107,7 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
                   step: float = 0.001, max_length: float = 1.0,
                   depth: tuple[float, float] = (0.15, 0.85),
                   generator: torch.Generator | None = None,
-                  fractions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                  fractions: torch.Tensor | None = None, reasons: bool = False):
     """Grow the true strands from scalp roots.
 
     Args:
@@ -113,11 +121,14 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         fractions: (N, R) start heights as fractions of the local hair thickness, in place of
             the random draw from ``depth`` (to compare with strands that started at known ones).
 
+        reasons: also return what ended each strand.
+
     Returns:
         points: (N, R, n_points, 3) at equal arclength; point 0 is the start inside the hair volume,
             frac·thickness above the root along the head normal (prepend ``roots`` to connect the
             strand to the scalp).
         lengths: (N, R) strand arclengths.
+        reason: (N, R) int64 indices into :data:`STOP_REASONS`, only with ``reasons=True``.
     """
     if roots.ndim != 3 or roots.shape[-1] != 3:
         raise ValueError(f"roots must have shape (N, R, 3), got {tuple(roots.shape)}")
@@ -146,6 +157,7 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
         active = (s0 < 0) & (heads.head_sdf(p) > 0)
         last_disp = d_prev * step
         pts = [p]
+        reason = torch.where(active, 0, STOP_REASONS.index("start_outside"))
         for _ in range(n_steps):
             # step only the strands (columns) still growing in some head: most curly and short
             # strands end long before max_length, and the field evaluations dominate
@@ -171,8 +183,12 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
             straight = (disp * ldc).sum(-1) > 0.5 * dn * ldc.norm(dim=-1)
             # the projection must not divert the step (it does where the level set has a corner)
             straight = straight & ((disp * o2).sum(-1) > 0.9 * dn) & (dn > 0.5 * step)
-            ok = (ac & turn_ok & straight & (head_q > 0) & (Fq["hair_sdf"] < 0)
-                  & ((Fq["hair_sdf"] - s0c).abs() < 2e-3) & (excess_q < k_stop[:, cols]) & (q[..., 1] > -0.5))
+            # in the order of STOP_REASONS[1:]
+            passed = torch.stack((turn_ok, straight, head_q > 0, Fq["hair_sdf"] < 0,
+                                  (Fq["hair_sdf"] - s0c).abs() < 2e-3, excess_q < k_stop[:, cols], q[..., 1] > -0.5))
+            ok = ac & passed.all(0)
+            # a stopping strand's reason: the first test it failed
+            reason[:, cols] = torch.where(ac & ~ok, (~passed).to(torch.int8).argmax(0) + 1, reason[:, cols])
             okx = ok.unsqueeze(-1)
             p = p.clone()  # the previous step's points stay in pts
             p[:, cols] = torch.where(okx, q, pc)
@@ -182,4 +198,5 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
             active[:, cols] = ok
             pts.append(p)
         poly = torch.stack(pts, -2)  # (N, R, S, 3)
-        return resample_polylines(poly, n_points)
+        points, lengths = resample_polylines(poly, n_points)
+        return (points, lengths, reason) if reasons else (points, lengths)
