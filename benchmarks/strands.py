@@ -189,8 +189,8 @@ def main() -> None:
     from panohair.extract.hair_surface import hair_surface
     from panohair.extract.head import HeadMesh
     from panohair.extract.mesh import marching_cubes
-    from panohair.extract.pipeline import (Extraction, extract_seed, extraction_from_head, sdf_surface,
-                                           setup_extraction, teacher_surface)
+    from panohair.extract.pipeline import (Extraction, extract_seed, extraction_from_head, head_model_options,
+                                           sdf_surface, setup_extraction)
     from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
@@ -239,9 +239,7 @@ def main() -> None:
                 with torch.no_grad():
                     labels = heads.hair_label(torch.from_numpy(ex.head.vertices)[None])[0].numpy()
                 head = dataclasses.replace(ex.head, hair=labels.astype(np.float32))
-                relabelled = extraction_from_head(
-                    head, setup.scalp, depth=setup.depth, head_fit=setup.head_fit, under_hair=setup.under_hair,
-                    surface=teacher_surface(setup.teacher, ex.z) if setup.head_fit == "teacher" else None)
+                relabelled = extraction_from_head(head, setup.scalp, **head_model_options(setup, ex.z))
                 relabelled.trigrid, relabelled.z = ex.trigrid, ex.z
                 ex = relabelled
         with torch.no_grad():
@@ -308,10 +306,10 @@ def main() -> None:
                       if (stop[long_enough] == i).any()}
         ratio_by_stop = {name: round(float(np.median(ratio[long_enough & (stop == i)])), 3)
                          for i, name in enumerate(STOP_REASONS) if (long_enough & (stop == i)).mean() >= 0.05}
-        # path length over the distance from end to end: ours from the end of the rise
-        start = pts[torch.arange(len(pts)), torch.searchsorted(
-            torch.cumsum(torch.cat([torch.zeros(len(pts), 1), (pts[:, 1:] - pts[:, :-1]).norm(dim=-1)], 1), 1),
-            rise[:, None]).squeeze(1).clamp(max=pts.shape[1] - 1)]
+        # path length over the distance from end to end: ours from the end of the rise (``along``:
+        # the arclength at each point, as for the crossings)
+        start = pts[torch.arange(len(pts)),
+                    torch.searchsorted(along, rise[:, None]).squeeze(1).clamp(max=pts.shape[1] - 1)]
         ours_span = (pts[:, -1] - start).norm(dim=-1)
         true_span = (true_pts[0, :, -1] - true_pts[0, :, 0]).norm(dim=-1)
         both = long_enough & (ours_span.numpy() > 0.01) & (true_span.numpy() > 0.01)

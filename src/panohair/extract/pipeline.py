@@ -37,7 +37,7 @@ from panohair.volume.hair_volume import HairVolume, hair_volume
 from panohair.volume.head_fit import HEAD_FITS, SurfaceFn, place_head_model
 from panohair.volume.scalp import ScalpModel, flame_scalp, procedural_scalp
 
-__all__ = ["Extraction", "extract_latent", "extraction_from_head", "run", "scalp_model", "scalp_report", "sdf_surface", "teacher_surface",
+__all__ = ["Extraction", "extract_latent", "extraction_from_head", "head_model_options", "run", "scalp_model", "scalp_report", "sdf_surface", "teacher_surface",
            "write_extraction"]
 
 COMMENT = "panohair; world frame y up, face toward +z, PanoHead units (the head spans about 0.5)"
@@ -212,6 +212,13 @@ def sdf_surface(sdf) -> SurfaceFn:
     return _surface_fn(lambda p: -sdf(p))
 
 
+def head_model_options(setup: ExtractionSetup, z: Tensor) -> dict:
+    """How the setup places the head model and closes the hair volume for latent z (1, Z): the
+    keyword arguments of :func:`extraction_from_head` (and :func:`extract_latent`) after ``scalp``."""
+    return {"depth": setup.depth, "head_fit": setup.head_fit, "under_hair": setup.under_hair,
+            "surface": teacher_surface(setup.teacher, z) if setup.head_fit == "teacher" else None}
+
+
 def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     """Extract a latent z (1, 512). Returns the extraction and its timings."""
     z = z.to(setup.device)
@@ -219,9 +226,8 @@ def extract_z(setup: ExtractionSetup, z: Tensor) -> tuple[Extraction, dict]:
     with torch.no_grad():
         trigrid = setup.teacher.trigrid(z)
     t_trigrid = time.perf_counter() - t
-    result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse, depth=setup.depth,
-                            head_fit=setup.head_fit, under_hair=setup.under_hair,
-                            surface=teacher_surface(setup.teacher, z) if setup.head_fit == "teacher" else None)
+    result = extract_latent(setup.model, trigrid, setup.scalp, setup.spec, sparse=setup.sparse,
+                            **head_model_options(setup, z))
     result.z = z
     if setup.lift_views > 0:
         t = time.perf_counter()

@@ -107,7 +107,7 @@ def trace_strands(heads: SyntheticHeads, roots: torch.Tensor, n_points: int = 10
                   step: float = 0.001, max_length: float = 1.0,
                   depth: tuple[float, float] = (0.15, 0.85),
                   generator: torch.Generator | None = None,
-                  fractions: torch.Tensor | None = None, reasons: bool = False):
+                  fractions: torch.Tensor | None = None, reasons: bool = False) -> tuple[torch.Tensor, ...]:
     """Grow the true strands from scalp roots.
 
     Args:
