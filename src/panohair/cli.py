@@ -179,6 +179,7 @@ def _main(argv: Sequence[str] | None) -> int:
             raise InputError(f"unknown command {name!r}; commands: {', '.join(COMMANDS)}")
         cmd = COMMANDS[name]
         cfg = _parse(cmd, name, args[words:])
+        config.check_config_seeds(cfg)
         _runner(cmd.runner)(cfg)
     except InputError as exc:
         print(f"{prog if name in COMMANDS else 'panohair'}: error: {exc}", file=sys.stderr)

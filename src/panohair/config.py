@@ -6,8 +6,11 @@ configs (or plain arguments); the CLI builds them from the command line.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+
+from panohair.errors import require
 from typing import Annotated, Literal
 
 import tyro
@@ -362,3 +365,29 @@ class ViewConfig:
     """Interface to listen on (0.0.0.0 to reach the viewer from other machines)."""
     max_strands: int = 5000
     """Draw at most this many strands (a random subset), so that the browser stays fast."""
+
+
+MAX_SEED = 2**32 - 1
+"""The largest seed: PanoHead's latents come from NumPy's ``RandomState(seed)``, which takes 32 bits."""
+
+
+def check_seed(seed: int, what: str = "--seed") -> None:
+    """InputError unless seed is an integer in [0, MAX_SEED] (a seed names a latent; a negative one
+    used to pass every stage up to the strands' root sampling and fail there, minutes in)."""
+    require(isinstance(seed, int) and 0 <= seed <= MAX_SEED,
+            f"{what} {seed} is out of range [0, {MAX_SEED}]")
+
+
+def check_config_seeds(cfg) -> None:
+    """:func:`check_seed` on every field of a command's config (nested configs included) named
+    ``seed``, ``*_seed`` or ``seeds`` (a tuple of seeds), before the command runs."""
+    for field in dataclasses.fields(cfg):
+        value = getattr(cfg, field.name)
+        flag = "--" + field.name.replace("_", "-")
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            check_config_seeds(value)
+        elif field.name == "seed" or field.name.endswith("_seed"):
+            check_seed(value, flag)
+        elif field.name == "seeds" and isinstance(value, tuple):
+            for seed in value:
+                check_seed(seed, flag)

@@ -56,6 +56,11 @@ def test_no_arguments_prints_usage_and_fails():
         (("bogus",), "unknown command 'bogus'"),
         (("preview-analytic", "--views", "abc"), "--views"),
         (("preview-analytic", "--no-such-option", "1"), "--no-such-option"),
+        # a negative seed once passed every stage up to the strands' root sampling and raised there
+        (("generate", "--seed", "-1", "--out", "unused"), "--seed -1 is out of range"),
+        (("teacher", "render", "--seed", "4294967296", "--out", "unused"), "--seed 4294967296 is out of range"),
+        (("interpolate", "--seeds", "0", "-3", "--out", "unused"), "--seeds -3 is out of range"),
+        (("eval", "--ablation-seed", "-2", "--out", "unused"), "--ablation-seed -2 is out of range"),
     ],
 )
 def test_bad_input_gives_one_line_and_status_2(args, fragment):

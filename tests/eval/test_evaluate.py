@@ -18,6 +18,11 @@ def test_parse_seeds():
     for bad in ("", "a-b", "5-3", "-4", "1,,2"):
         with pytest.raises(InputError, match="seed range"):
             parse_seeds(bad)
+    # refused before the range is expanded: 0-4294967295 as a set of ints would fill the memory
+    for bad in ("0-4294967296", "0-4294967295", "5,0-999999"):
+        with pytest.raises(InputError, match="seed range"):
+            parse_seeds(bad)
+    assert parse_seeds("4294967295") == [4294967295]
 
 
 @pytest.fixture(scope="module")

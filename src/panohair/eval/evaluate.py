@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from panohair import __version__
-from panohair.config import EvalConfig
+from panohair.config import MAX_SEED, EvalConfig
 from panohair.devices import resolve_device
 from panohair.errors import InputError, require
 from panohair.eval.metrics import (
@@ -53,8 +53,10 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "studen
 
 
 def parse_seeds(text: str) -> list[int]:
-    """'1000-1099' or '3,5,8' or '7' → sorted seeds; InputError on anything else."""
-    seeds: set[int] = set()
+    """'1000-1099' or '3,5,8' or '7' → sorted seeds; InputError on anything else, on a seed outside
+    [0, MAX_SEED] and on more than MAX_SEED_COUNT seeds (checked before a range is expanded, so that
+    '0-4294967295' is refused at once instead of filling the memory)."""
+    spans: list[tuple[int, int]] = []
     try:
         for part in text.split(","):
             if "-" in part.strip()[1:]:
@@ -62,14 +64,20 @@ def parse_seeds(text: str) -> list[int]:
                 lo, hi = int(lo), int(hi)
                 if lo > hi:
                     raise ValueError
-                seeds.update(range(lo, hi + 1))
+                spans.append((lo, hi))
             else:
-                seeds.add(int(part))
+                spans.append((int(part), int(part)))
     except ValueError:
         raise InputError(f"seed range {text!r} is malformed; use e.g. 1000-1099 or 3,5,8") from None
-    if not seeds or min(seeds) < 0:
-        raise InputError(f"seed range {text!r} must name non-negative seeds")
-    return sorted(seeds)
+    if min(lo for lo, _ in spans) < 0 or max(hi for _, hi in spans) > MAX_SEED:
+        raise InputError(f"seed range {text!r} must name seeds in [0, {MAX_SEED}]")
+    if sum(hi - lo + 1 for lo, hi in spans) > MAX_SEED_COUNT:
+        raise InputError(f"seed range {text!r} names more than {MAX_SEED_COUNT:,} seeds")
+    return sorted({seed for lo, hi in spans for seed in range(lo, hi + 1)})
+
+
+MAX_SEED_COUNT = 1_000_000
+"""The most seeds one range may name (a million heads is days of generate; more is a typo)."""
 
 
 def load_student(path: Path | None, device) -> tuple[Student, dict]:
