@@ -5,6 +5,11 @@
         [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
         [--true-hair-labels] [--max-divert DEG]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
+    .venv/bin/python benchmarks/strands.py --merge docs/strands/sixteenth/seeds_*.jsonl
+
+``--save FILE`` appends each seed's row to FILE as it is done; ``--merge FILE…`` pools the rows of
+such files (or of a run's printed lines) into one summary, as one run over all those seeds would
+print it (the means of the seeds' means), so the standard set can be run in shards.
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -178,6 +183,10 @@ def main() -> None:
                          "the head model and the hair volume placed again from them")
     ap.add_argument("--max-divert", type=float, default=None, metavar="DEG",
                     help="stop a strand where keeping its depth turns a step more than DEG from the field")
+    ap.add_argument("--save", default=None, metavar="FILE",
+                    help="also append each seed's row to FILE (JSON lines), for --merge")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="FILE",
+                    help="only pool the rows in these files (--save, or a run's printed lines) into the summary")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -200,6 +209,9 @@ def main() -> None:
     from panohair.volume.scalp import procedural_scalp
     from panohair.volume.head_fit import place_head_model
 
+    if args.merge:
+        _merge(args.merge)
+        return
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
@@ -341,17 +353,33 @@ def main() -> None:
                "optimisation_loss_first_last": [round(g.history[0]["loss"], 4), round(g.history[-1]["loss"], 4)]}
         rows.append(row)
         print(json.dumps(row), flush=True)
+        if args.save:
+            with open(args.save, "a") as f:
+                f.write(json.dumps(row) + "\n")
+    _summary(rows, ("exact teacher fields" if args.truth_fields else "student") + (
+        "" if args.head_fit == "teacher" else f", the {args.head_fit} fit's head model")
+             + f", {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
+             f"of the hair's thickness, at most {max_length:g} long")
+
+def _summary(rows: list[dict], what: str) -> None:
+    """The pooled figures of per-seed rows (the means of the seeds' means), then the seeds that
+    stand out."""
     if not rows:
         return
-    mean = lambda k: float(np.mean([r[k] for r in rows]))
+
+    def mean(key: str) -> float:  # rows of older runs may lack a later figure: NaN then
+        values = [r[key] for r in rows if key in r]
+        return float(np.mean(values)) if values else float("nan")
+
+    def on(key: str) -> str:
+        n = sum(key in r for r in rows)
+        return "" if n == len(rows) else f" on the {n} seeds whose rows have it"
+
     grow_s = np.median([r["seconds"]["fields"] + r["seconds"]["roots"] + r["seconds"]["grow"] for r in rows])
     opt_s = np.median([r["seconds"]["optimize"] for r in rows])
-    what = ("exact teacher fields" if args.truth_fields else "student") + (
-        "" if args.head_fit == "teacher" else f", the {args.head_fit} fit's head model")
-    student_head = ("" if args.truth_fields else
+    student_head = ("" if "student_head_angle_deg" not in rows[0] else
                     f"; the student's orientation head read there: {mean('student_head_angle_deg'):.1f}°")
-    print(f"strands ({what}, {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
-          f"of the hair's thickness, at most {max_length:g} long): median {grow_s + opt_s:.1f} s per head "
+    print(f"strands ({what}): median {grow_s + opt_s:.1f} s per head "
           f"(fields + roots + growth {grow_s:.1f} s, optimisation {opt_s:.1f} s = {opt_s / max(grow_s, 1e-9):.1f}x "
           f"the growth); angle to the true field {mean('angle_mean_deg'):.1f}° mean (at the same points the "
           f"true orientation of the surface point above, the best a field carried from the surface can do: "
@@ -360,17 +388,42 @@ def main() -> None:
           f"the volume: {mean('field_angle_deg'):.1f}°{student_head}; the strands to that field: "
           f"{mean('strands_to_their_field_deg'):.1f}°, before the optimisation "
           f"{mean('strands_to_their_field_before_optimisation_deg'):.1f}°; the hair surface's orientations, "
-          f"which that field is carried from: {mean('surface_orientation_angle_deg'):.1f}°); points inside the extracted "
+          f"which that field is carried from: {mean('surface_orientation_angle_deg'):.1f}°{on('surface_orientation_angle_deg')}); points inside the extracted "
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} % "
           f"(outside it: {100 * mean('outside_true_in_head'):.1f} % inside the true head, "
           f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "
           f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
-          f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.0f} % "
+          f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.1f} % "
           f"(the true strand started at our strand's relative height in the hair; at the teacher's own random "
           f"height: {mean('length_ratio_median_random_depth'):.2f}, "
           f"{100 * mean('length_within_20pct_random_depth'):.0f} %)")
 
+    angle = np.array([r["angle_mean_deg"] for r in rows])
+    lowest = lambda key, n=3: ", ".join(f"{r['seed']} {100 * r[key]:.1f} %" for r in sorted(rows, key=lambda r: r[key])[:n])
+    crossing = [f"{r['seed']} {100 * r['strands_crossing_head']:.1f} %" for r in rows if r["strands_crossing_head"] > 0]
+    print(f"per seed: angle {angle.min():.1f}-{angle.max():.1f}°, at most 15° on {(angle <= 15).sum()} of {len(rows)}; "
+          f"inside the true volume lowest {lowest('inside_true')}; strands crossing the head on "
+          f"{len(crossing)} ({', '.join(crossing) or 'none'}); lengths within 20 % lowest {lowest('length_within_20pct')}")
+
+
+def _merge(paths: list[str]) -> None:
+    """``--merge``: the summary of per-seed rows saved by earlier runs (``--save``, or their printed
+    JSON lines), each seed once (a later file's row replaces an earlier one's)."""
+    rows: dict[int, dict] = {}
+    for path in paths:
+        try:
+            lines = open(path).read().splitlines()
+        except OSError as exc:
+            raise SystemExit(f"--merge: {path}: {exc.strerror}") from None
+        for line in lines:
+            if line.strip().startswith('{"seed"'):
+                row = json.loads(line)
+                if row.get("strands"):
+                    rows[row["seed"]] = row
+    if not rows:
+        raise SystemExit(f"--merge: no strand rows in {', '.join(paths)}")
+    _summary([rows[k] for k in sorted(rows)], f"merged rows of {len(rows)} seeds, {min(rows)}-{max(rows)}")
 
 if __name__ == "__main__":
     main()
