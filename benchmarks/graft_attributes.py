@@ -8,7 +8,7 @@ trunk, SDF readout and β, with the attribute trunk, label, orientation and colo
 ``--attributes`` (the eighth student's start was the seventh's, ``docs/training/orientation/student``).
 The colour head reads the geometry trunk, so on a new trunk it is untrained: the result measures
 a geometry with the labels and orientations it would be read with, and is the start of an
-``--attributes-only`` run that fits them and the colour to it (README, Known limits), not a
+``--attributes-only`` run that fits them and the colour to it (docs/known_limits.md), not a
 student to ship as it is.
 """
 

@@ -9,11 +9,11 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-
-from panohair.errors import require
 from typing import Annotated, Literal
 
 import tyro
+
+from panohair.errors import require
 
 
 @dataclass
@@ -81,7 +81,7 @@ class TrainConfig:
     tangential_weight: float = 10.0
     """λ4, the weight of L_tan (the paper's 10). Measured at 30 in one 300-step attribute fit: the
     eval's L_tan about 0.004 lower, the other figures unchanged (stop 37: docs/training/tangential30/,
-    README Known limits, the normal term)."""
+    docs/known_limits.md, the normal term)."""
     attributes_only: bool = False
     """Train what reads a frozen geometry alone: the label and orientation trunk and heads (hair
     BCE, L_tan, L_proj) and the colour head (image MSE), with the SDF (geometry trunk, readout)

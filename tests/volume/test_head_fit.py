@@ -73,7 +73,7 @@ def test_points_snap_along_their_normals_to_the_nearest_crossing_within_reach():
 
 def test_the_teacher_fit_reads_through_a_student_that_pulls_hair_toward_the_average():
     """The student's surface of a thin-hair head: the skin 3 mm inside the true head, the hair's
-    shell 3 mm outside it (README, Known limits). Fitted on it, the hair reads 6 mm too thick and
+    shell 3 mm outside it (docs/known_limits.md). Fitted on it, the hair reads 6 mm too thick and
     the model sits inside the skull; fitted on the teacher's surface, they come out true."""
     import torch
 

@@ -52,6 +52,10 @@ from panohair.teachers.synthetic.params import latent_from_seed
 SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "assets" / "student"
 
 
+MAX_SEED_COUNT = 1_000_000
+"""The most seeds one range may name (a million heads is days of generate; more is a typo)."""
+
+
 def parse_seeds(text: str) -> list[int]:
     """'1000-1099' or '3,5,8' or '7' → sorted seeds; InputError on anything else, on a seed outside
     [0, MAX_SEED] and on more than MAX_SEED_COUNT seeds (checked before a range is expanded, so that
@@ -74,10 +78,6 @@ def parse_seeds(text: str) -> list[int]:
     if sum(hi - lo + 1 for lo, hi in spans) > MAX_SEED_COUNT:
         raise InputError(f"seed range {text!r} names more than {MAX_SEED_COUNT:,} seeds")
     return sorted({seed for lo, hi in spans for seed in range(lo, hi + 1)})
-
-
-MAX_SEED_COUNT = 1_000_000
-"""The most seeds one range may name (a million heads is days of generate; more is a typo)."""
 
 
 def load_student(path: Path | None, device) -> tuple[Student, dict]:

@@ -20,7 +20,7 @@ hair mask is set, c_j is above :data:`LIFT_THRESHOLD` and the view is not grazin
 (:data:`MIN_VIEW_COSINE`). Vertices that no view
 sees that way keep the student's orientation.
 
-Measured (stop 48, README): with 9 views on seeds 1000–1009 at 512³ the hair-surface vertices come
+Measured (stop 48, docs/measured_figures.md): with 9 views on seeds 1000–1009 at 512³ the hair-surface vertices come
 from 18.6° to 16.2° of the truth (seen 61 %: 14.1° → 10.6°) and the strands from 24.1° to 22.5°,
 but fewer strand lengths fall within 20 % of the true ones (60 % against 64 %), and on held-out
 seeds 2000–2004 both strand figures are worse; so it is opt-in (``--lift-views``).

@@ -49,7 +49,7 @@ angle to the true field from 25.8° to 25.0°. From 30–90 % to 45–95 % (stop
 seeds 1000–1009, the scalp model fitted on the teacher's surface to within a millimetre) the
 angle went from 25.7° to 24.1°, lengths within 20 % of the true ones from 61 % to 64 % and the
 strands entering the head from 0.2 % to 0.1 %, for 0.1 point more of their points past the
-true hair (README). Every strand still crosses the lower layers in its rise."""
+true hair (docs/method.md, "Strands"). Every strand still crosses the lower layers in its rise."""
 
 
 def growth_hint(points: Tensor, crown_axis_origin=(0.0, 0.05, -0.02)) -> Tensor:
@@ -114,7 +114,7 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     pulled-back point must still advance for the strand to go on. ``max_divert`` (degrees; None:
     never): also stop a strand where keeping its depth turns the step further than this from the
     field, as the synthetic teacher's tracer does at 25° (stop 49, not kept: at 25° and 40° the
-    lengths on the exact fields of seeds 1000–1002 moved by −1.6 and +1.0 points, README).
+    lengths on the exact fields of seeds 1000–1002 moved by −1.6 and +1.0 points, docs/known_limits.md).
     """
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)

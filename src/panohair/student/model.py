@@ -34,7 +34,7 @@ readout governs a point, and the readouts carry the distance at the features' ow
 the synthetic teacher's features place the surface about three times more closely than the
 shipped student decodes it (``benchmarks/surface_error.py --feature-rule``), because a small
 smooth MLP learns slowly to *select* among feature channels. Measured from scratch with the
-warm-up terms alone (README, Known limits): the mixture's surface is closer after the same steps.
+warm-up terms alone (docs/known_limits.md): the mixture's surface is closer after the same steps.
 The readouts start at zero, so the SDF still starts exactly as the sphere.
 
 The tangent plane (``tangent_orientation``; off by default, as in the paper's model). The paper
@@ -44,7 +44,7 @@ asks the orientations to lie in the surface's tangent plane through L_tan, a los
 λ4 = 30 moved it by 0.004). With the flag the head's vector is projected onto the tangent plane of
 the student's own SDF — the limit λ4 → ∞, exact — so L_tan is 0 by construction and the loss term
 has no gradient; the normal is detached, so the orientation losses still cannot move the
-geometry. Measured (README, Known limits): on curly hair, where the Gabor targets are sparse and
+geometry. Measured (docs/known_limits.md): on curly hair, where the Gabor targets are sparse and
 the head wanders out of the plane, Angle3D falls by up to 5°; on straight hair, already within
 5–10°, the student's normal error (about 10° on hair) costs up to 1°. Callers that hold the
 normal already pass it (``normal=``: the trainer's and the eval's ∇s, an extracted mesh's vertex

@@ -9,7 +9,7 @@ copies apart; the function moves by about ``noise`` · Σ|f| (``benchmarks/widen
 prints the change: 1.4 · 10⁻⁴ of SDF at most on a box of seed 1000 for the tenth's 10⁻⁵, whose
 |∇s| ≈ 6 makes that 0.02 mm). Why: the eighth's K = 8 geometry stopped
 improving (3000 more warm-up steps left the hair volume where it was), while the same 3000 steps
-on the duplicated 16 lowered it (README, Known limits); growing keeps the 9000 steps already spent.
+on the duplicated 16 lowered it (docs/known_limits.md); growing keeps the 9000 steps already spent.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ head's hair:
   T, so that surface lies about T outside the skull, all around.
 
 Either alone is not enough: the skin lies mostly on one side of the skull (fitting a scale and
-translation to it extrapolates: README, Known limits), and the outer surface cannot tell thick
+translation to it extrapolates: docs/known_limits.md), and the outer surface cannot tell thick
 hair over a small head from thin hair over a big one. Together they are: the skin fixes the skull
 where it shows, the shell its shape elsewhere up to the one number T, which the skin then fixes
 too. So the model is stretched about its cranium centre by factors a = (a_x, a_y, a_z) and T is
@@ -27,7 +27,7 @@ there divided by a). The assumption is hair of roughly even thickness over the c
 synthetic family's is exactly even); the Huber scale absorbs the student's 2 mm surface error,
 the face's own variation and stray labels. A head with too few of either kind of point keeps the
 universal fit. :mod:`panohair.volume.under_hair` still shrinks the result where the hair's
-surface shows it too big. Measured (README): the hair volume's IoU with the truth on the standard
+surface shows it too big. Measured (docs/known_limits.md): the hair volume's IoU with the truth on the standard
 and on held-out seeds, and the choices above (all the skin rather than a band below the hairline,
 ``min_y``) tried on seeds 1000–1009 and checked on held-out ones.
 
@@ -37,13 +37,13 @@ each skin and shell point (chosen, and labelled, on the student's mesh as above)
 the student's normal to the nearest crossing of the teacher's surface density within
 :data:`SNAP_REACH` (:func:`snap_to_surface`; a point with none is dropped). The student regresses
 every head toward the family's average hair (its face lies inside the true one under thin hair
-and outside under thick, its hair's shell the other way: README, Known limits), and that error,
+and outside under thick, its hair's shell the other way: docs/known_limits.md), and that error,
 not the fit, is what put thin hair's scalp inside the skull. The teacher is at hand whenever a
 latent is (its tri-grid is the student's input), and its density at a few thousand points ×
 :data:`SNAP_STEPS` costs a fraction of a second. On the synthetic teacher the density is the
 exact one, so the fit then reads the true surface; on PanoHead it reads the σ = 10 level of
 PanoHead's own shape export, noisier in hair, which the Huber loss and the dropped points absorb.
-Measured (README, stop 45; seeds 1000–1019): the placed scalp's median offset from the true skull
+Measured (docs/known_limits.md, stop 45; seeds 1000–1019): the placed scalp's median offset from the true skull
 −0.8–0.0 mm on every seed against −2.2–+3.0 mm on the student's surface; the hair volume's IoU
 0.835 → 0.858 on the standard set, 0.842 → 0.865 on held-out seeds; strands entering the head
 2.1 % → 0.2 %.

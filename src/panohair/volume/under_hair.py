@@ -32,10 +32,10 @@ MIN_HAIR_THICKNESS = 0.004
 """How far under the hair's outer surface the scalp must lie (world units ≈ metres: 4 mm, the
 synthetic family's thinnest hair). It was 8 mm with the universal fit alone; after the fit to the
 hair's shell, 8 mm shrank models under thin hair (5–7 mm), already too small, on 8 of the 100 standard seeds and
-3 of 40 held-out ones, and 4 mm raised the IoU on 7 and 3 of them (README, Known limits)."""
+3 of 40 held-out ones, and 4 mm raised the IoU on 7 and 3 of them (docs/known_limits.md)."""
 SHALLOW_SHARE = 0.10
 """The share of the scalp vertices under the hair allowed to lie shallower (first 5 %, which on
-held-out seeds shrank right models as often as wrong ones: README, Known limits)."""
+held-out seeds shrank right models as often as wrong ones: docs/known_limits.md)."""
 HAIRLINE_BAND = 0.02
 """Scalp vertices this close to a skin vertex (2 cm) are the hairline's and do not count."""
 
