@@ -13,7 +13,8 @@ the layout strand models use), and the head solid's signed distance (negative in
 voxel boolean of :mod:`panohair.volume.hair_volume`.
 
 Default template (no download, no licence): the synthetic teacher family's *median head* — every
-style parameter at its median, hair removed — expressed in a template frame centred on the cranium
+style parameter at its median but the ear, which is the family's largest (:func:`template_ear_size`
+says why), hair removed — expressed in a template frame centred on the cranium
 centre with unit = the median cranium half-height, so the template is a generic unit head.
 Its universal fit was derived by :func:`derive_universal_fit` (least squares of the template's SDF
 over points on the true heads of seeds 0–199, scalp included) and is recorded in
@@ -55,9 +56,10 @@ TEMPLATE_CENTRE = (0.0, 0.05, -0.02)
 TEMPLATE_UNIT = 0.21
 """World length of one template unit (the median cranium half-height)."""
 
-UNIVERSAL_FIT = (0.2096, (0.0, 0.0490, -0.0197))
+UNIVERSAL_FIT = (0.2095, (0.0, 0.0491, -0.0197))
 """(s_f, t_f) of the procedural template, from ``derive_universal_fit(range(200), per_head=1000)``:
-s_f = 0.20959, t_f = (0.0000, 0.0490, −0.0197), rounded to 0.1 mm. The fit's residual RMS over
+s_f = 0.20953, t_f = (0.0000, 0.0491, −0.0197), rounded to 0.1 mm (with the median ear, before
+stop 51: 0.20959, (0.0000, 0.0490, −0.0197)). The fit's residual RMS over
 the 200 true heads is 6.4 mm: the spread of head sizes in the family, which one similarity cannot
 follow (the paper: "less accurate for facial regions, sufficient for scalp localisation")."""
 
@@ -130,23 +132,39 @@ class ScalpModel:
 
 
 # ------------------------------------------------------------------------------------------------
-# The procedural template (the synthetic family's median head)
+# The procedural template (the synthetic family's median head, with its largest ear)
 # ------------------------------------------------------------------------------------------------
 
 
+def template_ear_size() -> float:
+    """The template's ear scale: the family's largest (the upper bound of ``ear_size``), not its
+    median. Under the hair the ear cannot be seen, so the head model's ear there is a guess, and
+    the two ways it can be wrong are not alike: an ear smaller than the true one lets strands
+    through the true ear (with the median ear: 0.3 % of the standard set's strands, on 22 of its
+    100 seeds, nearly all behind the ears, and 21 of the 22 seeds with ears larger than the
+    median, which 48 of the 100 have), one larger costs only a few millimetres of hair volume
+    around an ear that is smaller. Measured at stop 51: README, Known limits, "Strands crossing
+    the head"."""
+    from panohair.teachers.synthetic.params import PARAM_SPECS
+
+    return float(next(hi for name, _, hi, _ in PARAM_SPECS if name == "ear_size"))
+
+
 @lru_cache(maxsize=1)
-def _median_heads():
+def _template_heads():
+    """The synthetic family's median head with the family's largest ear (:func:`template_ear_size`)."""
     from panohair.teachers.synthetic.fields import SyntheticHeads
-    from panohair.teachers.synthetic.params import LATENT_DIM
+    from panohair.teachers.synthetic.params import LATENT_DIM, params_from_latent
 
     # Φ(0) = 1/2: z = 0 puts every style parameter at its median.
-    return SyntheticHeads.from_latent(torch.zeros(1, LATENT_DIM))
+    median = params_from_latent(torch.zeros(1, LATENT_DIM))
+    return SyntheticHeads(replace(median, ear_size=torch.full_like(median.ear_size, template_ear_size())))
 
 
 def template_sdf(q: Tensor) -> Tensor:
     """SDF of the template head in template units at template points q (M, 3) → (M,)."""
     c = torch.tensor(TEMPLATE_CENTRE, dtype=q.dtype, device=q.device)
-    return _median_heads().head_sdf((q * TEMPLATE_UNIT + c)[None])[0] / TEMPLATE_UNIT
+    return _template_heads().head_sdf((q * TEMPLATE_UNIT + c)[None])[0] / TEMPLATE_UNIT
 
 
 def _world_sdf(scale: float, translation) -> Callable[[Tensor], Tensor]:
@@ -187,7 +205,7 @@ def polar_uv(vertices: np.ndarray, mask: np.ndarray, centre, up=(0.0, 1.0, 0.0))
 
 @lru_cache(maxsize=4)
 def _template_mesh(resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Template-unit mesh of the median head (neck capped) and its scalp-face mask."""
+    """Template-unit mesh of the template head (neck capped) and its scalp-face mask."""
     bound = 2.0  # template units: the head spans about ±1.1, the neck is cut at y = −2
     ax = torch.linspace(-bound, bound, resolution)
     xx, yy, zz = torch.meshgrid(ax, ax, ax, indexing="ij")
@@ -199,7 +217,7 @@ def _template_mesh(resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     world = torch.from_numpy(verts) * TEMPLATE_UNIT + c
     centroids = world[torch.from_numpy(faces)].mean(1)[None]
     with torch.no_grad():
-        scalp = _median_heads().scalp_mask(centroids)[0].numpy() > 0.5
+        scalp = _template_heads().scalp_mask(centroids)[0].numpy() > 0.5
     return verts, faces, scalp
 
 
@@ -345,7 +363,7 @@ def flame_scalp(path, masks_path=None, fit: tuple[float, tuple[float, float, flo
     else:
         centroids = torch.from_numpy(closed_v[closed_f].mean(1))[None]
         with torch.no_grad():
-            cut = _median_heads().hairline_cut(centroids)[0].numpy()
+            cut = _template_heads().hairline_cut(centroids)[0].numpy()
         scalp_faces = cut < -0.002
     scalp_faces[n_orig:] = False  # the caps are not skin
     uv = polar_uv(closed_v, _vertex_mask(closed_f, scalp_faces, len(closed_v)), TEMPLATE_CENTRE)
