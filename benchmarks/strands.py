@@ -361,6 +361,7 @@ def main() -> None:
              + f", {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
              f"of the hair's thickness, at most {max_length:g} long")
 
+
 def _summary(rows: list[dict], what: str) -> None:
     """The pooled figures of per-seed rows (the means of the seeds' means), then the seeds that
     stand out."""
@@ -410,20 +411,26 @@ def _summary(rows: list[dict], what: str) -> None:
 def _merge(paths: list[str]) -> None:
     """``--merge``: the summary of per-seed rows saved by earlier runs (``--save``, or their printed
     JSON lines), each seed once (a later file's row replaces an earlier one's)."""
+    from pathlib import Path
+
     rows: dict[int, dict] = {}
     for path in paths:
         try:
-            lines = open(path).read().splitlines()
+            lines = Path(path).read_text().splitlines()
         except OSError as exc:
             raise SystemExit(f"--merge: {path}: {exc.strerror}") from None
-        for line in lines:
+        for number, line in enumerate(lines, 1):
             if line.strip().startswith('{"seed"'):
-                row = json.loads(line)
+                try:
+                    row = json.loads(line)
+                except ValueError:
+                    raise SystemExit(f"--merge: {path}, line {number}: not a JSON row") from None
                 if row.get("strands"):
                     rows[row["seed"]] = row
     if not rows:
         raise SystemExit(f"--merge: no strand rows in {', '.join(paths)}")
     _summary([rows[k] for k in sorted(rows)], f"merged rows of {len(rows)} seeds, {min(rows)}-{max(rows)}")
+
 
 if __name__ == "__main__":
     main()

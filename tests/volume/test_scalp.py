@@ -34,7 +34,7 @@ def test_procedural_scalp_is_a_closed_head_with_a_scalp_cap():
 
 def test_template_ear_holds_every_ear_of_the_family():
     # Under the hair the ear is unseen: the head model's must hold the largest one the family
-    # has, and be no larger, or strands pass through the true ear (or keep clear of nothing).
+    # has (or strands pass through the true ear), and be no larger than it.
     import dataclasses
 
     import torch
@@ -43,21 +43,20 @@ def test_template_ear_holds_every_ear_of_the_family():
     from panohair.teachers.synthetic.params import LATENT_DIM, param_bounds, params_from_latent
     from panohair.volume.scalp import template_ear_size
 
-    names = [f.name for f in dataclasses.fields(params_from_latent(torch.zeros(1, LATENT_DIM)))]
+    median = params_from_latent(torch.zeros(1, LATENT_DIM))
+    names = [f.name for f in dataclasses.fields(median)]
     lo, hi = (float(b[names.index("ear_size")]) for b in param_bounds())
     assert template_ear_size() == pytest.approx(hi)
-    model = procedural_scalp().head_sdf
     g = torch.Generator().manual_seed(0)
     # both ears' boxes: |x| 0.15-0.23, y −0.06…0.05, z −0.09…0.01 (the ear's centre is at
     # |x| ≈ 0.18, y −0.005, z −0.04)
     box = torch.rand(20000, 3, generator=g) * torch.tensor([0.08, 0.11, 0.10]) + torch.tensor([0.15, -0.06, -0.09])
     box[::2, 0] *= -1
-    median = params_from_latent(torch.zeros(1, LATENT_DIM))
+    ours = procedural_scalp().head_sdf(box.numpy())
     for size in (lo, 0.5 * (lo + hi), hi):
         heads = SyntheticHeads(dataclasses.replace(median, ear_size=torch.full_like(median.ear_size, size)))
         with torch.no_grad():
             true = heads.head_sdf(box[None])[0].numpy()
-        ours = model(box.numpy())
         # the model holds this ear: inside it wherever the true head is (to the universal fit's
         # shift of the template, 0.9 mm down)
         assert ours[true < 0].max() < 1.5e-3
