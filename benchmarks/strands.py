@@ -5,11 +5,13 @@
         [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
         [--true-hair-labels] [--max-divert DEG]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
-    .venv/bin/python benchmarks/strands.py --merge docs/strands/sixteenth/seeds_*.jsonl
+    .venv/bin/python benchmarks/strands.py --merge docs/strands/ear/seeds_*.jsonl [--by-curl]
 
 ``--save FILE`` appends each seed's row to FILE as it is done; ``--merge FILE…`` pools the rows of
 such files (or of a run's printed lines) into one summary, as one run over all those seeds would
-print it (the means of the seeds' means), so the standard set can be run in shards.
+print it (the means of the seeds' means), so the standard set can be run in shards. ``--by-curl``
+(with a run or ``--merge``) adds the same summary for the seeds in each band of the synthetic
+teacher's ``curl`` (:data:`CURL_BANDS`): where the angle and the lengths figures are lost.
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -187,6 +189,8 @@ def main() -> None:
                     help="also append each seed's row to FILE (JSON lines), for --merge")
     ap.add_argument("--merge", nargs="+", default=None, metavar="FILE",
                     help="only pool the rows in these files (--save, or a run's printed lines) into the summary")
+    ap.add_argument("--by-curl", action="store_true",
+                    help="also summarise the seeds in each band of the teacher's curl parameter")
     ap.add_argument("--carry-ceiling", action="store_true",
                     help="only the teacher's bound on any field carried from the surface (no student, no strands)")
     args = ap.parse_args()
@@ -210,7 +214,7 @@ def main() -> None:
     from panohair.volume.head_fit import place_head_model
 
     if args.merge:
-        _merge(args.merge)
+        _merge(args.merge, by_curl=args.by_curl)
         return
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
@@ -360,6 +364,8 @@ def main() -> None:
         "" if args.head_fit == "teacher" else f", the {args.head_fit} fit's head model")
              + f", {args.strands} × 100, {len(rows)} seeds, rising to {rise_range[0]:g}-{rise_range[1]:g} "
              f"of the hair's thickness, at most {max_length:g} long")
+    if args.by_curl:
+        _by_curl(rows)
 
 
 def _summary(rows: list[dict], what: str) -> None:
@@ -393,7 +399,7 @@ def _summary(rows: list[dict], what: str) -> None:
           f"volume {100 * mean('inside_extracted'):.1f} %, inside the true one {100 * mean('inside_true'):.1f} % "
           f"(outside it: {100 * mean('outside_true_in_head'):.1f} % inside the true head, "
           f"{100 * mean('outside_true_past_hair'):.1f} % past the true hair); "
-          f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.1f} % (past their rise "
+          f"strands entering the true head by > 3 mm {100 * mean('strands_crossing_head'):.2g} % (past their rise "
           f"from the scalp model: {100 * mean('crossing_past_rise'):.1f} %); length vs true strand "
           f"median ratio {mean('length_ratio_median'):.2f}, within 20 %: {100 * mean('length_within_20pct'):.1f} % "
           f"(the true strand started at our strand's relative height in the hair; at the teacher's own random "
@@ -402,13 +408,30 @@ def _summary(rows: list[dict], what: str) -> None:
 
     angle = np.array([r["angle_mean_deg"] for r in rows])
     lowest = lambda key, n=3: ", ".join(f"{r['seed']} {100 * r[key]:.1f} %" for r in sorted(rows, key=lambda r: r[key])[:n])
-    crossing = [f"{r['seed']} {100 * r['strands_crossing_head']:.1f} %" for r in rows if r["strands_crossing_head"] > 0]
+    crossing = [f"{r['seed']} {100 * r['strands_crossing_head']:.2g} %" for r in rows if r["strands_crossing_head"] > 0]
     print(f"per seed: angle {angle.min():.1f}-{angle.max():.1f}°, at most 15° on {(angle <= 15).sum()} of {len(rows)}; "
           f"inside the true volume lowest {lowest('inside_true')}; strands crossing the head on "
           f"{len(crossing)} ({', '.join(crossing) or 'none'}); lengths within 20 % lowest {lowest('length_within_20pct')}")
 
 
-def _merge(paths: list[str]) -> None:
+CURL_BANDS = ((0.0, 0.5), (0.5, 0.75), (0.75, 1.0))
+"""Bands of the synthetic teacher's ``curl`` (0 straight, 1 curly; ``PARAM_SPECS``) for ``--by-curl``.
+On the standard set (stop 52) the angle is 8.9° below 0.5 and 31.6° from 0.75, where even the
+exact surface orientations, carried inward, are 23.7° from the truth."""
+
+
+def _by_curl(rows: list[dict]) -> None:
+    """The summary of the rows in each band of :data:`CURL_BANDS` (the top band includes 1)."""
+    from panohair.teachers.synthetic import params_from_seed
+
+    curl = params_from_seed([r["seed"] for r in rows]).curl.flatten().tolist()
+    for lo, hi in CURL_BANDS:
+        band = [r for r, c in zip(rows, curl) if lo <= c < hi or (hi == CURL_BANDS[-1][1] and c == hi)]
+        if band:
+            _summary(band, f"the teacher's curl {lo:g}-{hi:g}, {len(band)} seeds")
+
+
+def _merge(paths: list[str], by_curl: bool = False) -> None:
     """``--merge``: the summary of per-seed rows saved by earlier runs (``--save``, or their printed
     JSON lines), each seed once (a later file's row replaces an earlier one's)."""
     from pathlib import Path
@@ -429,7 +452,10 @@ def _merge(paths: list[str]) -> None:
                     rows[row["seed"]] = row
     if not rows:
         raise SystemExit(f"--merge: no strand rows in {', '.join(paths)}")
-    _summary([rows[k] for k in sorted(rows)], f"merged rows of {len(rows)} seeds, {min(rows)}-{max(rows)}")
+    merged = [rows[k] for k in sorted(rows)]
+    _summary(merged, f"merged rows of {len(rows)} seeds, {min(rows)}-{max(rows)}")
+    if by_curl:
+        _by_curl(merged)
 
 
 if __name__ == "__main__":
