@@ -11,7 +11,7 @@
 such files (or of a run's printed lines) into one summary, as one run over all those seeds would
 print it (the means of the seeds' means), so the standard set can be run in shards. ``--by-curl``
 (with a run or ``--merge``) adds the same summary for the seeds in each band of the synthetic
-teacher's ``curl`` (:data:`CURL_BANDS`): where the angle and the lengths figures are lost.
+teacher's ``curl`` (split at :data:`CURL_EDGES`): where the angle and the lengths figures are lost.
 
 Per seed, after the extraction (student, or with ``--truth-fields`` the teacher's exact SDF,
 labels and orientations — the strand stage's own ceiling): roots, growth and optimisation timed;
@@ -72,12 +72,16 @@ follow) of the same strands before it, grown again from the same roots.
 from __future__ import annotations
 
 import argparse
+import bisect
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+
+from panohair.teachers.synthetic.params import CURLY_Q_MIN
 
 
 def _segments(points: torch.Tensor, rise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -216,6 +220,8 @@ def main() -> None:
     if args.merge:
         _merge(args.merge, by_curl=args.by_curl)
         return
+    if args.carry_ceiling and args.by_curl:
+        ap.error("--by-curl splits strand rows: not with --carry-ceiling")
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
@@ -414,28 +420,30 @@ def _summary(rows: list[dict], what: str) -> None:
           f"{len(crossing)} ({', '.join(crossing) or 'none'}); lengths within 20 % lowest {lowest('length_within_20pct')}")
 
 
-CURL_BANDS = ((0.0, 0.5), (0.5, 0.75), (0.75, 1.0))
-"""Bands of the synthetic teacher's ``curl`` (0 straight, 1 curly; ``PARAM_SPECS``) for ``--by-curl``.
-On the standard set (stop 52) the angle is 8.9° below 0.5 and 31.6° from 0.75, where even the
-exact surface orientations, carried inward, are 23.7° from the truth."""
+CURL_EDGES = (CURLY_Q_MIN, 0.75)
+"""Where ``--by-curl`` splits the seeds, on the quantile of the synthetic teacher's ``curl`` (0
+straight, 1 curly): at ``family_of``'s wavy/curly threshold and at 0.75. On the standard set
+(stop 52) the angle is 8.9° below the first and 31.6° above the second, where even the exact
+surface orientations, carried inward, are 23.7° from the truth."""
 
 
 def _by_curl(rows: list[dict]) -> None:
-    """The summary of the rows in each band of :data:`CURL_BANDS` (the top band includes 1)."""
-    from panohair.teachers.synthetic import params_from_seed
+    """The summary of the rows in each band of the teacher's curl (:data:`CURL_EDGES`)."""
+    from panohair.teachers.synthetic import PARAM_NAMES, params_from_seed
 
-    curl = params_from_seed([r["seed"] for r in rows]).curl.flatten().tolist()
-    for lo, hi in CURL_BANDS:
-        band = [r for r, c in zip(rows, curl) if lo <= c < hi or (hi == CURL_BANDS[-1][1] and c == hi)]
+    q = params_from_seed([r["seed"] for r in rows]).quantiles()[:, PARAM_NAMES.index("curl")].tolist()
+    bands: list[list[dict]] = [[] for _ in range(len(CURL_EDGES) + 1)]
+    for row, c in zip(rows, q):
+        bands[bisect.bisect_right(CURL_EDGES, c)].append(row)
+    bounds = (0.0, *CURL_EDGES, 1.0)
+    for i, band in enumerate(bands):
         if band:
-            _summary(band, f"the teacher's curl {lo:g}-{hi:g}, {len(band)} seeds")
+            _summary(band, f"the teacher's curl {bounds[i]:g}-{bounds[i + 1]:g}, {len(band)} seeds")
 
 
 def _merge(paths: list[str], by_curl: bool = False) -> None:
     """``--merge``: the summary of per-seed rows saved by earlier runs (``--save``, or their printed
     JSON lines), each seed once (a later file's row replaces an earlier one's)."""
-    from pathlib import Path
-
     rows: dict[int, dict] = {}
     for path in paths:
         try:
