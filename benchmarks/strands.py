@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/strands.py [--seeds 1000-1004] [--strands 10000] [--resolution 512]
         [--checkpoint C | --truth-fields] [--rise-range LO HI] [--max-length L]
         [--head-fit teacher|shell|universal] [--lift-views N | --true-surface-orientation]
-        [--true-hair-labels] [--max-divert DEG]
+        [--true-hair-labels] [--max-divert DEG [--divert-turn-limit DEG_PER_CM]]
     .venv/bin/python benchmarks/strands.py --carry-ceiling [--seeds 1000-1099]
     .venv/bin/python benchmarks/strands.py --merge docs/strands/ear/seeds_*.jsonl [--by-curl]
 
@@ -55,7 +55,8 @@ Where the lengths differ (per row): what ended the true strands (``true_stop_sha
 end of ours (past the rise) and of the true strands (``tortuosity_ours_true``): a surplus of
 length with the same ends is a longer path, not a later stop. ``--max-divert DEG`` stops a strand
 where keeping its depth would turn a step further than DEG from the field (the teacher's tracer
-stops at 25°; :func:`panohair.strands.grow.grow_strands`).
+stops at 25°; :func:`panohair.strands.grow.grow_strands`); ``--divert-turn-limit`` (degrees per cm)
+applies that stop only to strands whose mean turning so far is below it (straight hair, not curls).
 
 ``--rise-range`` grows the strands to other heights in the hair than the default
 (:data:`panohair.strands.grow.RISE_RANGE`; ``0.3 0.9`` was the default until stop 46, ``0.15 0.85``
@@ -189,6 +190,8 @@ def main() -> None:
                          "the head model and the hair volume placed again from them")
     ap.add_argument("--max-divert", type=float, default=None, metavar="DEG",
                     help="stop a strand where keeping its depth turns a step more than DEG from the field")
+    ap.add_argument("--divert-turn-limit", type=float, default=None, metavar="DEG_PER_CM",
+                    help="with --max-divert: stop only strands whose mean turning so far is below this")
     ap.add_argument("--save", default=None, metavar="FILE",
                     help="also append each seed's row to FILE (JSON lines), for --merge")
     ap.add_argument("--merge", nargs="+", default=None, metavar="FILE",
@@ -227,6 +230,8 @@ def main() -> None:
         return
     if args.max_divert is not None and not 0.0 < args.max_divert < 180.0:
         ap.error(f"--max-divert {args.max_divert}: need an angle between 0 and 180 degrees")
+    if args.divert_turn_limit is not None and (args.max_divert is None or not args.divert_turn_limit > 0.0):
+        ap.error(f"--divert-turn-limit {args.divert_turn_limit}: needs --max-divert and a positive limit")
     if args.true_hair_labels and (args.truth_fields or args.lift_views):
         ap.error("--true-hair-labels replaces the student's hair labels and builds its hair surface again: "
                  "not with --truth-fields or --lift-views")
@@ -270,7 +275,8 @@ def main() -> None:
             ex.set_hair_orientation(true_at_surface.numpy())
         surface_angle, _ = angle3d_per_point_deg(torch.from_numpy(ex.hair.orientation), true_at_surface)
         g = grow_from_extraction(ex, count=args.strands, seed=seed, rise_range=rise_range, max_length=max_length,
-                                 max_divert=args.max_divert)
+                                 max_divert=args.max_divert,
+                                 divert_turn_limit=args.divert_turn_limit)
         if len(g.points) == 0:
             print(json.dumps({"seed": seed, "strands": 0}), flush=True)
             continue
@@ -283,7 +289,8 @@ def main() -> None:
         # the baseline: the same strands before the optimisation (the pipeline is deterministic,
         # so without its iterations it gives the strands the optimisation started from)
         grown = grow_from_extraction(ex, count=args.strands, seed=seed, iterations=0, rise_range=rise_range,
-                                     max_length=max_length, max_divert=args.max_divert)
+                                     max_length=max_length, max_divert=args.max_divert,
+                                     divert_turn_limit=args.divert_turn_limit)
         ang_grown, to_field_grown = _angles(torch.from_numpy(grown.points), rise, heads, field)
         fields["strands_to_their_field_deg"] = round(float(to_field.mean()), 2)
         flat = pts.reshape(-1, 3)

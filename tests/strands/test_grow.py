@@ -216,3 +216,22 @@ def test_max_divert_ends_strands_where_keeping_their_depth_turns_them(scene):
     assert (tight <= free + 1e-5).all() and (loose <= free + 1e-5).all()
     assert (tight < free - 0.01).float().mean() > 0.1  # a 1° limit ends many strands early
     assert (loose < free - 0.01).float().mean() < (tight < free - 0.01).float().mean()
+
+
+def test_divert_turn_limit_keeps_the_divert_stop_for_strands_that_turn_less(scene):
+    # Strands along the cap's meridians turn at about 1/r (r ≈ 0.21: 2.7°/cm). A limit above
+    # that leaves the divert stop as it was; one below it lifts the stop from every strand.
+    roots = scene["roots"]
+    r, n = torch.from_numpy(roots.positions[:300]), torch.from_numpy(roots.normals[:300])
+    args = (r, n, scene["field"], scene["orient"], scene["surface"])
+    pts, free, _ = grow_strands(*args)
+    tight_pts, tight, _ = grow_strands(*args, max_divert=1.0)
+    _, above, _ = grow_strands(*args, max_divert=1.0, divert_turn_limit=30.0)
+    below_pts, below, _ = grow_strands(*args, max_divert=1.0, divert_turn_limit=0.5)
+    assert (tight < free - 0.01).float().mean() > 0.1
+    assert ((above - tight).abs() < 1e-5).float().mean() > 0.95
+    assert torch.equal(below, free) and torch.equal(below_pts, pts)
+    seg = (pts[:, 1:] - pts[:, :-1])
+    cos = torch.nn.functional.cosine_similarity(seg[:, 1:], seg[:, :-1], dim=-1).clamp(-1, 1)
+    rate = torch.rad2deg(torch.acos(cos)).sum(1) / (100 * seg.norm(dim=-1).sum(1))
+    assert 0.5 < rate.median() < 30.0  # the strands' own turning lies between the two limits

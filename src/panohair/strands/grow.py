@@ -101,7 +101,8 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
                  surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
                  max_length: float = MAX_LENGTH, rise_range: tuple[float, float] = RISE_RANGE,
                  min_progress: float = 0.5, seed: int = 0,
-                 max_divert: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
+                 max_divert: float | None = None,
+                 divert_turn_limit: float | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Strands (R, n_points, 3) from roots (R, 3) with outward scalp normals (R, 3), their lengths
     (R,) and the length of their first part (R,), the rise from the scalp along the normal (the
     hair-like part, which follows the field, starts there).
@@ -115,6 +116,10 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     never): also stop a strand where keeping its depth turns the step further than this from the
     field, as the synthetic teacher's tracer does at 25° (stop 49, not kept: at 25° and 40° the
     lengths on the exact fields of seeds 1000–1002 moved by −1.6 and +1.0 points, docs/known_limits.md).
+    ``divert_turn_limit`` (degrees per cm; None: no limit) applies that stop only to a strand whose
+    mean turning so far is below it: where the field curls, keeping a depth diverts steps all
+    along the strand (the field turns with depth there), so the stop would end curls early, while
+    on straight hair a divert is where the layer meets the end of the hair (stop 53).
     """
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)
@@ -129,6 +134,8 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     p = start.clone()
     heading = orientation(p, growth_hint(p))
     active = torch.ones(r, dtype=torch.bool, device=roots.device)
+    turning = roots.new_zeros(r)  # radians turned so far (over i - 1 steps once step i is taken)
+    limit = None if divert_turn_limit is None else math.radians(divert_turn_limit) * step / 0.01  # per step
     for i in range(2, steps + 2):
         if not active.any():
             poly[:, i:] = p[:, None]
@@ -157,9 +164,13 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
             nxt[out] = nxt[out] - fix[:, None] * grad
         moved = nxt - pa
         advance = (moved * ha).sum(-1)
-        turned = F.cosine_similarity(moved, ha, dim=-1) < math.cos(math.radians(60.0))
+        cos_turn = F.cosine_similarity(moved, ha, dim=-1)
+        turned = cos_turn < math.cos(math.radians(60.0))
         stop = (volume(nxt) > 0) | (advance < min_progress * step) | turned
         if diverted is not None:
+            if limit is not None:  # this step's turn included
+                turning[idx] += torch.acos(cos_turn.clamp(-1.0, 1.0))
+                diverted = diverted & (turning[idx] < limit * (i - 1))
             stop = stop | diverted
         keep = ~stop
         p[idx] = torch.where(keep[:, None], nxt, pa)

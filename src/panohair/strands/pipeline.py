@@ -54,10 +54,11 @@ def strand_fields(ex: Extraction) -> tuple[GridField, GridField]:
 def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 100, seed: int = 0,
                          iterations: int = 40, progress=None,
                          rise_range: tuple[float, float] = RISE_RANGE,
-                         max_length: float = MAX_LENGTH, max_divert: float | None = None) -> GrownStrands:
+                         max_length: float = MAX_LENGTH, max_divert: float | None = None,
+                         divert_turn_limit: float | None = None) -> GrownStrands:
     """Strands for one extraction (empty when it has no hair volume); ``rise_range`` and
     ``max_length``: see :data:`panohair.strands.grow.RISE_RANGE`, :data:`~panohair.strands.grow.MAX_LENGTH`;
-    ``max_divert``: :func:`~panohair.strands.grow.grow_strands`."""
+    ``max_divert``, ``divert_turn_limit``: :func:`~panohair.strands.grow.grow_strands`."""
     timings: dict[str, float] = {}
     if len(ex.volume.faces) == 0 or len(ex.hair.vertices) == 0:
         empty = np.zeros((0, n_points, 3), np.float32)
@@ -74,7 +75,8 @@ def grow_from_extraction(ex: Extraction, count: int = 10_000, n_points: int = 10
     t = time.perf_counter()
     pts, lengths, rise = grow_strands(torch.from_numpy(roots.positions), torch.from_numpy(roots.normals), volume,
                                       orient, surface, n_points=n_points, seed=seed, rise_range=rise_range,
-                                      max_length=max_length, max_divert=max_divert)
+                                      max_length=max_length, max_divert=max_divert,
+                                      divert_turn_limit=divert_turn_limit)
     timings["grow"] = time.perf_counter() - t
     t = time.perf_counter()
     pts, history = optimize_strands(pts, volume, orient, surface, iterations=iterations, progress=progress)
