@@ -211,7 +211,8 @@ def main() -> None:
     from panohair.extract.mesh import marching_cubes
     from panohair.extract.pipeline import (Extraction, extract_seed, extraction_from_head, head_model_options,
                                            sdf_surface, setup_extraction)
-    from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, hair_thickness
+    from panohair.errors import InputError
+    from panohair.strands.grow import MAX_LENGTH, RISE_RANGE, check_divert_options, hair_thickness
     from panohair.strands.pipeline import grow_from_extraction, strand_fields
     from panohair.teachers.synthetic.fields import SyntheticHeads
     from panohair.teachers.synthetic.strands import STOP_REASONS, trace_strands
@@ -228,10 +229,10 @@ def main() -> None:
     if args.carry_ceiling:
         _carry_ceiling(parse_seeds(args.seeds))
         return
-    if args.max_divert is not None and not 0.0 < args.max_divert < 180.0:
-        ap.error(f"--max-divert {args.max_divert}: need an angle between 0 and 180 degrees")
-    if args.divert_turn_limit is not None and (args.max_divert is None or not args.divert_turn_limit > 0.0):
-        ap.error(f"--divert-turn-limit {args.divert_turn_limit}: needs --max-divert and a positive limit")
+    try:  # before any extraction: a bad stop option fails at once
+        check_divert_options(args.max_divert, args.divert_turn_limit)
+    except InputError as e:
+        ap.error(str(e))
     if args.true_hair_labels and (args.truth_fields or args.lift_views):
         ap.error("--true-hair-labels replaces the student's hair labels and builds its hair surface again: "
                  "not with --truth-fields or --lift-views")

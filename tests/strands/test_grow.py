@@ -201,13 +201,18 @@ def test_max_length_caps_the_strands(scene):
     assert (free.numpy() - rise.numpy() > 0.03).mean() > 0.5  # uncapped, most run on
 
 
+def _first_roots_args(scene, count: int = 300) -> tuple:
+    """grow_strands' positional arguments for the scene's first ``count`` roots."""
+    roots = scene["roots"]
+    r, n = torch.from_numpy(roots.positions[:count]), torch.from_numpy(roots.normals[:count])
+    return r, n, scene["field"], scene["orient"], scene["surface"]
+
+
 def test_max_divert_ends_strands_where_keeping_their_depth_turns_them(scene):
     # On the cap the meridians run along the layers, so keeping a depth hardly turns a step; near
     # the cap's rim the layer bends into the edge. A limit ends strands there (and only shortens:
     # each strand is a prefix of the one grown without it); none at all ends none.
-    roots = scene["roots"]
-    r, n = torch.from_numpy(roots.positions[:300]), torch.from_numpy(roots.normals[:300])
-    args = (r, n, scene["field"], scene["orient"], scene["surface"])
+    args = _first_roots_args(scene)
     pts, free, rise = grow_strands(*args)
     same, again, _ = grow_strands(*args, max_divert=None)
     assert torch.equal(pts, same) and torch.equal(free, again)
@@ -221,11 +226,9 @@ def test_max_divert_ends_strands_where_keeping_their_depth_turns_them(scene):
 def test_divert_turn_limit_keeps_the_divert_stop_for_strands_that_turn_less(scene):
     # Strands along the cap's meridians turn at about 1/r (r ≈ 0.21: 2.7°/cm). A limit above
     # that leaves the divert stop as it was; one below it lifts the stop from every strand.
-    roots = scene["roots"]
-    r, n = torch.from_numpy(roots.positions[:300]), torch.from_numpy(roots.normals[:300])
-    args = (r, n, scene["field"], scene["orient"], scene["surface"])
+    args = _first_roots_args(scene)
     pts, free, _ = grow_strands(*args)
-    tight_pts, tight, _ = grow_strands(*args, max_divert=1.0)
+    _, tight, _ = grow_strands(*args, max_divert=1.0)
     _, above, _ = grow_strands(*args, max_divert=1.0, divert_turn_limit=30.0)
     below_pts, below, _ = grow_strands(*args, max_divert=1.0, divert_turn_limit=0.5)
     assert (tight < free - 0.01).float().mean() > 0.1
@@ -235,3 +238,10 @@ def test_divert_turn_limit_keeps_the_divert_stop_for_strands_that_turn_less(scen
     cos = torch.nn.functional.cosine_similarity(seg[:, 1:], seg[:, :-1], dim=-1).clamp(-1, 1)
     rate = torch.rad2deg(torch.acos(cos)).sum(1) / (100 * seg.norm(dim=-1).sum(1))
     assert 0.5 < rate.median() < 30.0  # the strands' own turning lies between the two limits
+
+
+@pytest.mark.parametrize("max_divert, limit", [(0.0, None), (180.0, None), (None, 35.0), (45.0, 0.0), (45.0, -5.0)])
+def test_bad_divert_options_are_refused_in_one_line(scene, max_divert, limit):
+    with pytest.raises(InputError) as e:
+        grow_strands(*_first_roots_args(scene, 5), max_divert=max_divert, divert_turn_limit=limit)
+    assert "\n" not in str(e.value) and ("max divert" in str(e.value) or "divert turn limit" in str(e.value))

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from panohair.strands.fields import GridField, OrientationField
 
-__all__ = ["MAX_LENGTH", "RISE_RANGE", "grow_strands", "growth_hint", "resample_polylines"]
+__all__ = ["MAX_LENGTH", "RISE_RANGE", "check_divert_options", "grow_strands", "growth_hint", "resample_polylines"]
 
 RIDGE_GRADIENT = 0.7
 """|∇d| below which a strand does not correct its depth (d: the distance to the outer surface)."""
@@ -96,6 +96,17 @@ def hair_thickness(volume: GridField, roots: Tensor, normals: Tensor, reach: flo
     return steps[first] - h
 
 
+def check_divert_options(max_divert: float | None, divert_turn_limit: float | None) -> None:
+    """InputError unless ``max_divert`` (if given) is an angle in (0°, 180°) and
+    ``divert_turn_limit`` (if given) is positive and comes with ``max_divert``, whose stop it limits."""
+    from panohair.errors import require
+
+    require(max_divert is None or 0.0 < max_divert < 180.0,
+            f"max divert {max_divert}: need an angle between 0 and 180 degrees")
+    require(divert_turn_limit is None or (max_divert is not None and divert_turn_limit > 0.0),
+            f"divert turn limit {divert_turn_limit}: needs a max divert and a positive limit")
+
+
 @torch.no_grad()
 def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation: OrientationField,
                  surface: GridField | None = None, n_points: int = 100, step: float = 0.002,
@@ -121,6 +132,7 @@ def grow_strands(roots: Tensor, normals: Tensor, volume: GridField, orientation:
     along the strand (the field turns with depth there), so the stop would end curls early, while
     on straight hair a divert is where the layer meets the end of the hair (stop 53).
     """
+    check_divert_options(max_divert, divert_turn_limit)
     r = roots.shape[0]
     g = torch.Generator(device="cpu").manual_seed(seed)
     thickness = hair_thickness(volume, roots, normals)
